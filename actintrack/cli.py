@@ -1,15 +1,29 @@
-"""The ``actintrack`` console script: parse options, call the API, report errors in one line."""
+"""The ``actintrack`` console script: parse options, call the API, report every failure in one line.
+
+Exit codes (README, "Exit codes and failures"): 0 done; 1 some runs of a
+``sweep`` or ``batch`` failed (the others are kept); 2 bad input, bad option or
+unusable output folder (missing, unwritable, a file, locked by another run, disk
+full); 3 numerical failure; 70 internal error (a bug); 130 SIGINT; 143 SIGTERM.
+``--debug`` adds the traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import pkgutil
+import signal
 import sys
+import threading
+import traceback
 
 from . import __version__
 from . import commands as _commands_pkg
-from .errors import ActintrackError
+from .errors import ActintrackError, NumericalError, Terminated
+
+#: Exit code of an unexpected exception (sysexits' EX_SOFTWARE).
+INTERNAL_ERROR = 70
 
 
 class _HelpFormatter(argparse.HelpFormatter):
@@ -23,6 +37,13 @@ class _HelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error in one line (the usage itself is in ``--help``)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _discover():
     found = []
     for info in pkgutil.iter_modules(_commands_pkg.__path__):
@@ -34,19 +55,70 @@ def _discover():
     return sorted(found, key=lambda m: getattr(m, "ORDER", 100))
 
 
+_DEBUG_HELP = "on a failure, print the Python traceback as well as the one-line error"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="actintrack",
         description="Actin filaments in shear flow: movies, simulations, regimes, persistence length.",
     )
     parser.add_argument("--version", action="version", version=f"actintrack {__version__}")
+    parser.add_argument("--debug", action="store_true", help=_DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module in _discover():
         p = sub.add_parser(module.NAME, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP),
                            formatter_class=_HelpFormatter)
         module.add_arguments(p)
+        # Also accepted after the subcommand; SUPPRESS keeps a --debug given before it.
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=_DEBUG_HELP)
         p.set_defaults(_run=module.run, _name=module.NAME)
     return parser
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def _install_sigterm() -> None:
+    """SIGTERM raises :class:`Terminated`, so staging folders are removed as for Ctrl-C."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+_OS_ADVICE = {
+    errno.ENOSPC: ("no space left on the device (disk full)", "free some space or choose another --out"),
+    errno.EDQUOT: ("disk quota exceeded", "free some space or choose another --out"),
+    errno.EACCES: ("permission denied", "choose a folder you can write to (--out) or check the file's permissions"),
+    errno.EPERM: ("operation not permitted", "choose a folder you can write to (--out)"),
+    errno.EROFS: ("read-only file system", "choose a writable folder for --out"),
+    errno.ENOENT: ("no such file or folder", "check the path"),
+    errno.EEXIST: ("already exists", "choose another --out"),
+    errno.ENOTDIR: ("a part of the path is a file, not a folder", "check the path (--out names a folder)"),
+    errno.EISDIR: ("is a folder, expected a file", "give the file's path"),
+    errno.ENAMETOOLONG: ("file name too long", "choose a shorter path"),
+}
+
+
+def describe_failure(exc: BaseException, args=None) -> tuple[int, str]:
+    """``(exit code, one-line message)`` for an exception that ended a subcommand."""
+    if isinstance(exc, (ActintrackError, NumericalError)):
+        return exc.exit_code, str(exc)
+    if isinstance(exc, KeyboardInterrupt):
+        return 130, "interrupted (SIGINT); outputs of an earlier run are left as they were"
+    if isinstance(exc, Terminated):
+        return 143, "terminated (SIGTERM); outputs of an earlier run are left as they were"
+    if isinstance(exc, OSError):
+        what, advice = _OS_ADVICE.get(exc.errno, (exc.strerror or str(exc), "check the path and --out"))
+        where = exc.filename if exc.filename is not None else getattr(args, "out", None)
+        where = f"{where}: " if where is not None else ""
+        if exc.filename2 is not None:
+            where = f"{exc.filename} -> {exc.filename2}: "
+        return 2, f"{where}{what}; {advice}"
+    if isinstance(exc, MemoryError):
+        return INTERNAL_ERROR, "out of memory; process fewer frames (--frames) or a smaller problem"
+    return INTERNAL_ERROR, (f"internal error: {type(exc).__name__}: {exc} (rerun with --debug for the "
+                            "traceback and report it)")
 
 
 def main(argv=None) -> int:
@@ -55,14 +127,18 @@ def main(argv=None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
+    _install_sigterm()
     try:
         return int(args._run(args) or 0)
-    except ActintrackError as exc:
-        print(f"actintrack {args._name}: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print(f"actintrack {args._name}: interrupted", file=sys.stderr)
-        return 130
+    except SystemExit:
+        raise
+    except BaseException as exc:  # noqa: BLE001 -- every failure becomes one line and an exit code
+        code, message = describe_failure(exc, args)
+        if args.debug:
+            traceback.print_exc()
+        message = " ".join(message.split())  # one line, whatever the message held
+        print(f"actintrack {args._name}: error: {message}", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

@@ -82,10 +82,11 @@ constant shear rate fills only ``strain``.
 
 Safety of outputs
 -----------------
-Everything is first written into a hidden staging folder inside the output
-folder and moved into place only when the whole run succeeded (tables,
-figure, overlay, then ``meta.json`` last). A run that fails or is
-interrupted leaves the outputs of an earlier run untouched, and a movie in
+Everything is first written into a staging folder beside the output folder
+and swapped in whole only when the whole run succeeded
+(:mod:`actintrack.outputs`, which also locks the folder against a second
+run). A run that fails or is interrupted leaves the outputs of an earlier run
+untouched, a rerun leaves no stale file of the same stem, and a movie in
 which no filament is found raises :class:`~actintrack.errors.ActintrackError`
 before anything is written.
 
@@ -107,9 +108,7 @@ import dataclasses
 import functools
 import math
 import os
-import shutil
 import sys
-import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -118,7 +117,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import shape, tables
+from . import outputs, shape, tables
 from .centerline import CenterlineParams, detect_filaments
 from .coords import px_to_um, um_to_px
 from .errors import ActintrackError
@@ -1181,10 +1180,10 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
         # it runs beside the detection pass instead of after it.
         checksum = checksum_pool.submit(tables.file_checksum, path)
         out_dir = (Path(out) if out is not None else path.parent / f"{path.stem}_actintrack").resolve()
-        made_out_dir = not out_dir.exists()
-        out_dir.mkdir(parents=True, exist_ok=True)
-        # Everything is written into a hidden staging folder and moved into place at the end.
-        stage = Path(tempfile.mkdtemp(prefix=f".{path.stem}_partial_", dir=out_dir))
+        # Everything is written into a staging folder beside out_dir, swapped in whole at the end
+        # (actintrack.outputs: also locks out_dir against a second run).
+        staging = outputs.begin_output(out_dir, owns=process_outputs(path.stem))
+        stage = staging.path
         turns_df = None
         live = None
         try:
@@ -1251,22 +1250,28 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
             meta["overlay"] = overlay_info
             meta["execution"] = {"pipeline": run.pipeline, "cpus": available_cpus()}
             tables.write_meta(stage / final["meta"].name, meta)
-            # Everything exists: move it into place, meta.json last.
-            for name in [*staged, "meta"]:
-                os.replace(stage / final[name].name, final[name])
+            staging.commit()  # everything exists: swap the whole folder in
         except BaseException:
             if live is not None:
                 live.abort("the run failed")
                 with contextlib.suppress(Exception):
                     live.writer.close()
-            shutil.rmtree(stage, ignore_errors=True)
-            if made_out_dir:
-                with contextlib.suppress(OSError):
-                    out_dir.rmdir()  # only if still empty: a folder this run made and left unused
+            staging.abort()
             raise
-        shutil.rmtree(stage, ignore_errors=True)
     return ProcessResult(frames=frames_df, centerlines=centerlines_df, meta=tables.to_jsonable(meta),
                          paths=final, turns=turns_df)
+
+
+#: Endings after ``<stem>`` of the files ``process_movie`` writes (replaced or removed by a rerun).
+PROCESS_OUTPUT_SUFFIXES = tuple(f"_{name}{ext}" for name in ("frames", "centerlines", "turns")
+                                for ext in (".csv", ".parquet")) + (
+    "_meta.json", "_overlay.mp4", "_overlay.gif", "_observables.png")
+
+
+def process_outputs(stem: str):
+    """``owns(name)``: the names in an output folder that ``process_movie`` of ``<stem>`` writes."""
+    # ".<stem>_partial_*": staging folders of the version that staged inside the output folder.
+    return outputs.owned_by_stem(stem, suffixes=PROCESS_OUTPUT_SUFFIXES, prefixes=(f".{stem}_partial_",))
 
 
 def _save_observables_figure(frames_df, path: Path, title: str, length_unit: str) -> Path:

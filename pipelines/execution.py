@@ -77,7 +77,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from actintrack.errors import ActintrackError
+from actintrack.errors import ActintrackError, NumericalError
 
 if TYPE_CHECKING:  # numpy and pandas are imported where used: `actintrack --help` stays fast
     import numpy as np
@@ -514,8 +514,8 @@ def _execute_task(task: Task, func: Callable[[TaskContext], Any], out_dir: str, 
         except Exception as exc:  # noqa: BLE001 -- any failure of the task is recorded, none stops the run
             shutil.rmtree(staging, ignore_errors=True)
             earlier.append({"attempt": attempt, **_describe_error(exc)})
-            if isinstance(exc, ActintrackError):
-                break  # bad input fails the same way every time: no retry
+            if isinstance(exc, (ActintrackError, NumericalError)):
+                break  # bad input, or a blow-up with the same seed and step, fails the same way: no retry
     last = earlier[-1]
     return TaskOutcome(task.name, task.key, "failed", attempts=attempt,
                        elapsed_s=time.perf_counter() - t_start, error=last["error"],

@@ -1,12 +1,13 @@
 """Errors raised by the simulator.
 
-Both derive from :class:`actintrack.errors.ActintrackError`, so the command
-line reports them as one line with exit code 2.
+A bad parameter is a bad input (:class:`actintrack.errors.ActintrackError`,
+exit code 2); a blow-up of the time stepper is a numerical failure
+(:class:`actintrack.errors.NumericalError`, exit code 3).
 """
 
 from __future__ import annotations
 
-from actintrack.errors import ActintrackError
+from actintrack.errors import ActintrackError, NumericalError
 
 __all__ = ["SimulationParameterError", "SimulationBlowUpError"]
 
@@ -15,7 +16,7 @@ class SimulationParameterError(ActintrackError):
     """A simulation parameter is out of range or inconsistent."""
 
 
-class SimulationBlowUpError(ActintrackError):
+class SimulationBlowUpError(NumericalError):
     """The time stepper failed (non-finite state, lost positive definiteness, runaway step).
 
     Raised instead of writing a trajectory that cannot be trusted; the message

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -171,7 +172,7 @@ def _summary(name: str, result, note: str | None) -> str:
     return "\n".join(lines)
 
 
-def _analyse(name: str, stem: str, table, out: Path, params, note, args, inputs, simulated=None) -> dict:
+def _analyse(name: str, stem: str, table, staging, params, note, args, inputs, simulated=None) -> dict:
     import dataclasses
 
     from ..persistence import estimate_persistence, plot_mode_spectrum, write_persistence_json
@@ -185,27 +186,25 @@ def _analyse(name: str, stem: str, table, out: Path, params, note, args, inputs,
     if simulated is not None and simulated["mubar"] > 0:
         result = dataclasses.replace(result, warnings=result.warnings + (
             f"the simulation ran in flow (mubar = {simulated['mubar']:g}): its shapes are not thermal",))
-    out.mkdir(parents=True, exist_ok=True)
-    json_path = out / f"{stem}_persistence.json"
-    figure_path = out / f"{stem}_persistence.png"
+    json_path = staging.path / f"{stem}_persistence.json"
+    figure_path = staging.path / f"{stem}_persistence.png"
     plot_mode_spectrum(result, figure_path, title=f"{name}: lp = {_fmt(result.lp_um)} um")
     extra = {"inputs": [str(p) for p in inputs], "input_note": note,
-             "outputs": {"json": str(json_path), "figure": str(figure_path)}}
+             "outputs": {"json": str(staging.final(json_path)), "figure": str(staging.final(figure_path))}}
     from ..tables import file_checksum
 
     extra["input_checksums"] = {str(p): file_checksum(p) for p in inputs if Path(p).is_file()}
     write_persistence_json(result, json_path, extra)
     if not args.json:
         print(_summary(name, result, note))
-        print(f"  wrote {json_path} and {figure_path.name}")
+        print(f"  wrote {staging.final(json_path)} and {figure_path.name}")
     payload = result.to_dict()
     payload.update(extra)
     return payload
 
 
 def run(args) -> int:
-    import pandas as pd
-
+    from ..outputs import staged_output
     from ..persistence import PersistenceParams
 
     modes = parse_modes(args.modes)
@@ -215,14 +214,59 @@ def run(args) -> int:
                                min_length_um=args.min_length_um, floor_model=args.floor_model)
     params.validate()
 
+    for path in args.inputs:  # before any output folder is touched
+        if not path.exists():
+            raise ActintrackError(f"{path}: no such file")
+        if path.suffix.lower() not in _MOVIE_SUFFIXES + _TABLE_SUFFIXES:
+            raise ActintrackError(f"{path}: expected a movie (.tif) or a centrelines table (.csv, .parquet)")
+    with contextlib.ExitStack() as stack:
+        # Every output folder is locked and staged before any work, and swapped in only when every
+        # input is analysed: a failure or an interrupt leaves all of them as they were.
+        stagings = {}
+        for out, owns in _output_folders(args).items():
+            stagings[out] = stack.enter_context(staged_output(out, owns=owns))
+        return _run_staged(args, params, stagings)
+
+
+def _output_folders(args) -> dict:
+    """``{output folder: owns(name)}``: where each input's results go, and which names they are."""
+    from ..outputs import resolve_folder, owned_by_stem
+    from ..process import process_outputs
+
+    owners: dict = {}
+    for path in args.inputs:
+        out = resolve_folder(_out_for(path, args))
+        owners.setdefault(out, []).append(owned_by_stem(_stem(path), suffixes=_OUTPUT_SUFFIXES))
+        if path.suffix.lower() in _MOVIE_SUFFIXES:
+            owners[out].append(process_outputs(path.stem))
+    if args.combine and len(args.inputs) > 1:
+        out = resolve_folder(args.out if args.out is not None else _out_for(args.inputs[0], args))
+        owners.setdefault(out, []).append(owned_by_stem("combined", suffixes=_OUTPUT_SUFFIXES))
+    return {out: (lambda name, fs=tuple(fs): any(f(name) for f in fs)) for out, fs in sorted(owners.items())}
+
+
+_OUTPUT_SUFFIXES = ("_persistence.json", "_persistence.png")
+
+
+def _out_for(path: Path, args) -> Path:
+    if args.out is not None:
+        return Path(args.out)
+    return default_out(path) if path.suffix.lower() in _MOVIE_SUFFIXES else path.parent
+
+
+def _run_staged(args, params, stagings) -> int:
+    import pandas as pd
+
+    from ..outputs import resolve_folder
+
     results, loaded = [], []
     for path in args.inputs:
         table, note, out, simulated = _load(path, args)
         if table.empty:
             raise ActintrackError(f"{path}: no centreline with status ok")
-        loaded.append((path, table, note, out, simulated))
-    for path, table, note, out, simulated in loaded:
-        results.append(_analyse(path.name, _stem(path), table, out, params, note, args, [path], simulated))
+        loaded.append((path, table, note, stagings[resolve_folder(out)], simulated))
+    for path, table, note, staging, simulated in loaded:
+        results.append(_analyse(path.name, _stem(path), table, staging, params, note, args, [path], simulated))
     if args.combine and len(loaded) > 1:
         pieces, offset = [], 0
         for _, table, _, _, _ in loaded:
@@ -232,11 +276,11 @@ def run(args) -> int:
             offset += len(ids)
             pieces.append(piece)
         combined = pd.concat(pieces, ignore_index=True)
-        out = args.out if args.out is not None else loaded[0][3]
+        staging = stagings[resolve_folder(args.out)] if args.out is not None else loaded[0][3]
         # Analysed as simulations only if every input is one (else as image centrelines).
         sims = [item[4] for item in loaded]
         simulated = ({"mubar": max(s["mubar"] for s in sims)} if all(s is not None for s in sims) else None)
-        combined_result = _analyse("combined", "combined", combined, Path(out), params,
+        combined_result = _analyse("combined", "combined", combined, staging, params,
                                    f"{len(loaded)} inputs analysed together", args, [p for p, *_ in loaded],
                                    simulated)
         if args.json:

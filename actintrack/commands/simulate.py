@@ -127,8 +127,18 @@ def params_from_args(args):
         perturbation=args.perturbation, mobility=args.mobility, length_um=args.length_um)
 
 
+def simulation_outputs(stem: str):
+    """``owns(name)``: the files :meth:`simulation.Trajectory.write` writes for ``stem``."""
+    from ..outputs import owned_by_stem
+
+    return owned_by_stem(stem, suffixes=[f"_{t}{ext}" for t in ("frames", "centerlines", "turns")
+                                         for ext in (".csv", ".parquet")] + ["_meta.json"])
+
+
 def run(args) -> int:
     from simulation import simulate
+
+    from ..outputs import staged_output
 
     params = params_from_args(args)
     out = Path(args.out) if args.out is not None else Path.cwd() / STEM
@@ -137,8 +147,11 @@ def run(args) -> int:
         print(f"simulate: mubar = {params.mubar:.6g}, lp/L = {params.lp_over_L:g}, c = {params.slenderness:.4g}, "
               f"N = {params.n_points}, dt = {dt:.3g} relaxation times, {per_output * (n_out - 1)} steps, "
               f"{params.mobility} mobility", file=sys.stderr)
-    trajectory = simulate(params, progress=not args.quiet)
-    paths = trajectory.write(out, STEM, parquet=args.parquet)
+    # Locked and staged from the start: a second run on the same folder refuses before simulating,
+    # and a failed or interrupted run leaves the folder as it was.
+    with staged_output(out, owns=simulation_outputs(STEM)) as staging:
+        trajectory = simulate(params, progress=not args.quiet)
+        paths = staging.final_paths(trajectory.write(staging.path, STEM, parquet=args.parquet))
     frames = trajectory.frames_table()
     summary = {
         "out": str(out),
