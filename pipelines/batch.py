@@ -1383,12 +1383,17 @@ def run_batch(campaign: Campaign, out_dir=None, *, workers: int | None = None, s
     sweep = sweep if sweep is not None else campaign.sweep
     sweep_turns = read_sweep_turns(sweep) if sweep else None  # fail early on a bad folder
     tasks = campaign_tasks(campaign, out)
-    run_report = run_tasks(tasks, task_function or process_campaign_movie, out, workers=workers,
-                           scheduler=scheduler, cluster=cluster, cluster_config=cluster_config, retries=retries,
-                           progress=progress, results_dir=_RESULTS_DIR, description="movies")
-    files, movies, summary, fits, notes = write_campaign_outputs(out, tasks, campaign=campaign, report=run_report,
-                                                                 sweep_turns=sweep_turns, sweep_dir=sweep,
-                                                                 figures=report)
+    from actintrack.outputs import output_lock
+
+    # Resumable in place (finished movies stay), so not staged whole: the lock (beside out) keeps a
+    # second campaign out for the whole run, summaries included; every file is written atomically.
+    with output_lock(out):
+        run_report = run_tasks(tasks, task_function or process_campaign_movie, out, workers=workers,
+                               scheduler=scheduler, cluster=cluster, cluster_config=cluster_config,
+                               retries=retries, progress=progress, results_dir=_RESULTS_DIR, description="movies")
+        files, movies, summary, fits, notes = write_campaign_outputs(
+            out, tasks, campaign=campaign, report=run_report, sweep_turns=sweep_turns, sweep_dir=sweep,
+            figures=report)
     return BatchResult(campaign=campaign, report=run_report, movies=movies, summary=summary, fits=fits,
                        files=files, notes=notes)
 

@@ -115,7 +115,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from actintrack import tables
+from actintrack import outputs, tables
 from actintrack.errors import ActintrackError
 from actintrack.turns import TurnParams, classify_turns, find_turns
 
@@ -1328,98 +1328,114 @@ def compare_movie(movie_path, *, shear_rate: float | None = None, width_um: floa
             sigma_shear_rate_s=params.sigma_shear_rate_s, sigma_y_um=params.sigma_y_um)
         if rate == 0:
             raise ActintrackError(f"--y-um {y_um}: the shear rate is zero there (the channel's centre line)")
-    out_dir = Path(out) if out is not None else movie_path.parent / f"{movie_path.stem}_compare"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stem = movie_path.stem
+    out_dir = outputs.resolve_folder(Path(out) if out is not None
+                                     else movie_path.parent / f"{movie_path.stem}_compare")
+    # Locked and staged beside out_dir from here on, swapped in whole at the end: a failure or an
+    # interrupt leaves an earlier comparison as it was (process_movie writes into the same staging).
+    with outputs.staged_output(out_dir, owns=compare_outputs(movie_path.stem)) as staging:
+        write_dir = staging.path
+        stem = movie_path.stem
 
-    # 1. process
-    t0 = time.perf_counter()
-    options = dict(process_options or {})
-    options.setdefault("lp_um", params.lp_um)
-    result = process_movie(movie_path, out=out_dir, pixel_size=pixel_size, frame_interval=frame_interval,
-                           channel=channel, frames=frames, quiet=quiet, shear_rate_s=abs(rate),
-                           physics={"viscosity_pa_s": params.viscosity_pa_s, "lp_um": params.lp_um,
-                                    "diameter_nm": params.diameter_nm, "temperature_c": params.temperature_c},
-                           **options)
-    seconds["process"] = time.perf_counter() - t0
-    if result.length_unit != "um":
-        raise ActintrackError(f"{movie_path}: no pixel size in the file; give --pixel-size (um per pixel)")
-    exp_frames = result.frames.copy()
-    exp_lines = result.centerlines.copy()
-    time_s = pd.to_numeric(exp_frames["time_s"], errors="coerce").to_numpy(dtype=float)
-    if not np.all(np.isfinite(time_s)):
-        raise ActintrackError(f"{movie_path}: no frame interval in the file; give --frame-interval (s)")
-    exp_frames["strain"] = abs(rate) * time_s
-    mirrored = rate < 0
-    if mirrored:
-        exp_frames, exp_lines = _mirror(exp_frames, exp_lines)
+        # 1. process
+        t0 = time.perf_counter()
+        options = dict(process_options or {})
+        options.setdefault("lp_um", params.lp_um)
+        result = process_movie(movie_path, out=out_dir, pixel_size=pixel_size, frame_interval=frame_interval,
+                               channel=channel, frames=frames, quiet=quiet, shear_rate_s=abs(rate),
+                               physics={"viscosity_pa_s": params.viscosity_pa_s, "lp_um": params.lp_um,
+                                        "diameter_nm": params.diameter_nm, "temperature_c": params.temperature_c},
+                               **options)
+        seconds["process"] = time.perf_counter() - t0
+        if result.length_unit != "um":
+            raise ActintrackError(f"{movie_path}: no pixel size in the file; give --pixel-size (um per pixel)")
+        exp_frames = result.frames.copy()
+        exp_lines = result.centerlines.copy()
+        time_s = pd.to_numeric(exp_frames["time_s"], errors="coerce").to_numpy(dtype=float)
+        if not np.all(np.isfinite(time_s)):
+            raise ActintrackError(f"{movie_path}: no frame interval in the file; give --frame-interval (s)")
+        exp_frames["strain"] = abs(rate) * time_s
+        mirrored = rate < 0
+        if mirrored:
+            exp_frames, exp_lines = _mirror(exp_frames, exp_lines)
 
-    # 2-3. length and dimensionless numbers
-    length, length_err, n_len = measure_length(exp_frames, sigma_length_um=params.sigma_length_um,
-                                               label=str(movie_path))
-    matched = match_parameters(length, length_err, n_len, rate, rate_err, source, params)
+        # 2-3. length and dimensionless numbers
+        length, length_err, n_len = measure_length(exp_frames, sigma_length_um=params.sigma_length_um,
+                                                   label=str(movie_path))
+        matched = match_parameters(length, length_err, n_len, rate, rate_err, source, params)
 
-    # 4. simulations
-    ok = _ok_rows(exp_frames, str(movie_path))
-    if len(ok) < 3:
-        raise ActintrackError(f"{movie_path}: fewer than 3 frames with status ok; nothing to compare")
-    exp_strain = ok["strain"].to_numpy(dtype=float)
-    span = float(exp_strain.max() - exp_strain.min())
-    per_frame = float(np.median(np.diff(np.sort(exp_frames["strain"].unique())))) if len(exp_frames) > 1 else span
-    duration = params.sim_strain if params.sim_strain is not None else 1.5 * span + 4.0
-    interval = params.output_interval_strain or min(per_frame, duration / 50.0)
-    interval = max(interval, duration / 5000.0)
-    chi0 = float(ok["chi_rad"].iloc[0])
-    seeds_list = child_seeds(params.base_seed, params.seeds)
-    sims = []
-    t0 = time.perf_counter()
-    from tqdm.auto import tqdm
+        # 4. simulations
+        ok = _ok_rows(exp_frames, str(movie_path))
+        if len(ok) < 3:
+            raise ActintrackError(f"{movie_path}: fewer than 3 frames with status ok; nothing to compare")
+        exp_strain = ok["strain"].to_numpy(dtype=float)
+        span = float(exp_strain.max() - exp_strain.min())
+        per_frame = float(np.median(np.diff(np.sort(exp_frames["strain"].unique())))) if len(exp_frames) > 1 else span
+        duration = params.sim_strain if params.sim_strain is not None else 1.5 * span + 4.0
+        interval = params.output_interval_strain or min(per_frame, duration / 50.0)
+        interval = max(interval, duration / 5000.0)
+        chi0 = float(ok["chi_rad"].iloc[0])
+        seeds_list = child_seeds(params.base_seed, params.seeds)
+        sims = []
+        t0 = time.perf_counter()
+        from tqdm.auto import tqdm
 
-    for k, s in enumerate(tqdm(seeds_list, desc="simulations", unit="run", disable=quiet, file=sys.stderr,
-                               leave=False)):
-        sp = SimulationParams(mubar=matched.mubar, lp_over_L=matched.lp_over_L, c=matched.c,
-                              n_points=params.n_points, duration=duration, output_interval=interval, seed=s,
-                              initial_angle_deg=math.degrees(chi0), initial_equilibrium=params.initial_equilibrium,
-                              mobility=params.mobility, length_um=length)
-        traj = simulate(sp)
-        sims.append({"label": f"sim{k}", "seed": s, "params": sp,
-                     "frames": traj.frames_table(length_um=length, lp_um=params.lp_um, shear_rate=abs(rate)),
-                     "centerlines": traj.centerlines_table(length_um=length), "info": traj.info})
-    seconds["simulate"] = time.perf_counter() - t0
+        for k, s in enumerate(tqdm(seeds_list, desc="simulations", unit="run", disable=quiet, file=sys.stderr,
+                                   leave=False)):
+            sp = SimulationParams(mubar=matched.mubar, lp_over_L=matched.lp_over_L, c=matched.c,
+                                  n_points=params.n_points, duration=duration, output_interval=interval, seed=s,
+                                  initial_angle_deg=math.degrees(chi0), initial_equilibrium=params.initial_equilibrium,
+                                  mobility=params.mobility, length_um=length)
+            traj = simulate(sp)
+            sims.append({"label": f"sim{k}", "seed": s, "params": sp,
+                         "frames": traj.frames_table(length_um=length, lp_um=params.lp_um, shear_rate=abs(rate)),
+                         "centerlines": traj.centerlines_table(length_um=length), "info": traj.info})
+        seconds["simulate"] = time.perf_counter() - t0
 
-    # 5. align and score
-    t0 = time.perf_counter()
-    comparison = compare_tables(exp_frames, [s["frames"] for s in sims], a_centerlines=exp_lines,
-                                b_centerlines=[s["centerlines"] for s in sims], a_label="experiment",
-                                b_labels=[s["label"] for s in sims], params=params.agreement)
-    seconds["compare"] = time.perf_counter() - t0
+        # 5. align and score
+        t0 = time.perf_counter()
+        comparison = compare_tables(exp_frames, [s["frames"] for s in sims], a_centerlines=exp_lines,
+                                    b_centerlines=[s["centerlines"] for s in sims], a_label="experiment",
+                                    b_labels=[s["label"] for s in sims], params=params.agreement)
+        seconds["compare"] = time.perf_counter() - t0
 
-    mc = MovieComparison(movie=movie_path, matched=matched, comparison=comparison, experiment_frames=exp_frames,
-                         experiment_centerlines=exp_lines, simulations=sims, process_meta=result.meta,
-                         params=params, mirrored=mirrored,
-                         movie_options={"pixel_size": pixel_size, "frame_interval": frame_interval,
-                                        "channel": channel, "z": options.get("z")},
-                         out=out_dir.resolve())
-    mc.paths.update({f"process_{k}": Path(v) for k, v in result.paths.items()})
+        mc = MovieComparison(movie=movie_path, matched=matched, comparison=comparison, experiment_frames=exp_frames,
+                             experiment_centerlines=exp_lines, simulations=sims, process_meta=result.meta,
+                             params=params, mirrored=mirrored,
+                             movie_options={"pixel_size": pixel_size, "frame_interval": frame_interval,
+                                            "channel": channel, "z": options.get("z")},
+                             out=out_dir)
+        mc.paths.update({f"process_{k}": Path(v) for k, v in result.paths.items()})
 
-    # 6. tables, figures, report
-    t0 = time.perf_counter()
-    mc.paths.update(write_comparison_tables(comparison, out_dir, stem))
-    sim_dir = out_dir / "simulations"
-    for s in sims:
-        mc.paths[f"{s['label']}_frames"] = tables.write_table(s["frames"], sim_dir / f"{stem}_{s['label']}_frames.csv")
-        mc.paths[f"{s['label']}_centerlines"] = tables.write_table(
-            s["centerlines"], sim_dir / f"{stem}_{s['label']}_centerlines.csv")
-    mc.paths["parameters"] = tables.write_table(parameters_table(matched), out_dir / f"{stem}_compare_parameters.csv")
-    if report:
-        from .report import write_movie_report
+        # 6. tables, figures, report
+        t0 = time.perf_counter()
+        mc.paths.update(write_comparison_tables(comparison, write_dir, stem))
+        sim_dir = write_dir / "simulations"
+        for s in sims:
+            mc.paths[f"{s['label']}_frames"] = tables.write_table(s["frames"], sim_dir / f"{stem}_{s['label']}_frames.csv")
+            mc.paths[f"{s['label']}_centerlines"] = tables.write_table(
+                s["centerlines"], sim_dir / f"{stem}_{s['label']}_centerlines.csv")
+        mc.paths["parameters"] = tables.write_table(parameters_table(matched),
+                                                       write_dir / f"{stem}_compare_parameters.csv")
+        if report:
+            from .report import write_movie_report
 
-        mc.paths.update(write_movie_report(mc, out_dir, stem, formats=figure_formats))
-    seconds["report"] = time.perf_counter() - t0
-    seconds["total"] = time.perf_counter() - started
-    mc.seconds = seconds
-    mc.paths["meta"] = tables.write_meta(out_dir / f"{stem}_compare_meta.json", _movie_meta(mc, movie_path))
+            mc.paths.update(write_movie_report(mc, write_dir, stem, formats=figure_formats))
+        seconds["report"] = time.perf_counter() - t0
+        seconds["total"] = time.perf_counter() - started
+        mc.seconds = seconds
+        mc.paths = staging.final_paths(mc.paths)  # where the files are once swapped in
+        mc.paths["meta"] = staging.final(
+            tables.write_meta(write_dir / f"{stem}_compare_meta.json", _movie_meta(mc, movie_path)))
     return mc
+
+
+def compare_outputs(stem: str):
+    """``owns(name)``: what :func:`compare_movie` of ``<stem>`` writes into its folder (and process before it)."""
+    from actintrack.process import process_outputs
+
+    of_process = process_outputs(stem)
+    return lambda name: (of_process(name) or name.startswith(f"{stem}_compare")
+                         or name in ("report.html", "simulations"))
 
 
 def parameters_table(matched: MatchedParameters) -> pd.DataFrame:

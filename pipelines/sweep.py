@@ -455,12 +455,18 @@ def run_sweep(config: SweepConfig, out_dir, *, workers: int | None = None, sched
     stand-in in tests); it must write ``<name>_turns.csv`` (or ``.parquet``)
     into the task's folder as :func:`simulate_point` does.
     """
+    from actintrack.outputs import output_lock
+
     out = Path(out_dir)
     tasks = sweep_tasks(config)
-    report = run_tasks(tasks, task_function or simulate_point, out, workers=workers, scheduler=scheduler,
-                       cluster=cluster, cluster_config=cluster_config, retries=retries, progress=progress,
-                       base_seed=config.seed, results_dir=_RESULTS_DIR, description="sweep")
-    files, runs, points, notes = write_sweep_outputs(out, tasks, config=config, report=report, figures=figures)
+    # Resumable in place (finished runs stay), so not staged whole: the lock (beside out_dir) keeps a
+    # second sweep out for the whole run, summaries included; every file is written atomically.
+    with output_lock(out):
+        report = run_tasks(tasks, task_function or simulate_point, out, workers=workers, scheduler=scheduler,
+                           cluster=cluster, cluster_config=cluster_config, retries=retries, progress=progress,
+                           base_seed=config.seed, results_dir=_RESULTS_DIR, description="sweep")
+        files, runs, points, notes = write_sweep_outputs(out, tasks, config=config, report=report,
+                                                         figures=figures)
     return SweepResult(config=config, report=report, runs=runs, points=points, files=files, notes=notes)
 
 

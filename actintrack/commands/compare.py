@@ -93,6 +93,7 @@ def _run_tables(args) -> dict:
     from pipelines.compare import compare_tables, save_summary_json, write_comparison_tables
     from pipelines.report import write_tables_report
 
+    from ..outputs import owned_by_stem, staged_output
     from ..tables import read_table
 
     for p in args.inputs:
@@ -105,20 +106,20 @@ def _run_tables(args) -> dict:
         labels = [f"{lab}[{k}]" for k, lab in enumerate(labels)]
     comparison = compare_tables(frames[0], frames[1:], a_label=labels[0], b_labels=labels[1:],
                                 a_centerlines=lines[0], b_centerlines=lines[1:], shear_rate_s=args.shear_rate)
-    out = args.out or args.inputs[0].parent / f"{labels[0]}_compare"
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out or args.inputs[0].parent / f"{labels[0]}_compare")
     stem = labels[0]
-    paths = write_comparison_tables(comparison, out, stem)
-    have_lines = lines[0] is not None and all(c is not None for c in lines[1:])
-    paths.update(write_tables_report(comparison, out, stem,
-                                     reference_centerlines=lines[0] if have_lines else None,
-                                     member_centerlines=lines[1:] if have_lines else None,
-                                     formats=("png",) if args.no_pdf else ("png", "pdf")))
-    summary = comparison.summary()
-    summary.update({"inputs": [str(p) for p in args.inputs], "out": str(out.resolve()),
-                    "outputs": {k: str(v) for k, v in paths.items()}})
-    save_summary_json(summary, out / f"{stem}_compare_summary.json")
+    owns = owned_by_stem(stem, prefixes=(f"{stem}_compare",), names=("report.html",))
+    with staged_output(out, owns=owns) as staging:  # swapped in whole once everything is written
+        paths = write_comparison_tables(comparison, staging.path, stem)
+        have_lines = lines[0] is not None and all(c is not None for c in lines[1:])
+        paths.update(write_tables_report(comparison, staging.path, stem,
+                                         reference_centerlines=lines[0] if have_lines else None,
+                                         member_centerlines=lines[1:] if have_lines else None,
+                                         formats=("png",) if args.no_pdf else ("png", "pdf")))
+        summary = comparison.summary()
+        summary.update({"inputs": [str(p) for p in args.inputs], "out": str(staging.out),
+                        "outputs": {k: str(v) for k, v in staging.final_paths(paths).items()}})
+        save_summary_json(summary, staging.path / f"{stem}_compare_summary.json")
     return summary
 
 
