@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import traceback
+import warnings
 
 from . import __version__
 from . import commands as _commands_pkg
@@ -128,6 +129,10 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     _install_sigterm()
+    if not args.debug:
+        # numpy's "divide by zero" and "invalid value" notes on NaN rows say nothing to a user (the
+        # tables mark those rows); they would bury the one line that matters. --debug shows them.
+        warnings.simplefilter("ignore", RuntimeWarning)
     try:
         return int(args._run(args) or 0)
     except SystemExit:

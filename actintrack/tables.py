@@ -231,9 +231,31 @@ def read_table(path) -> pd.DataFrame:
     try:
         if path.suffix == ".parquet":
             return pd.read_parquet(path)
-        return pd.read_csv(path)
+        table = pd.read_csv(path)
     except Exception as exc:  # pandas raises many types for a bad file
         raise ActintrackError(f"{path}: cannot read table ({exc.__class__.__name__}: {exc})") from None
+    _check_last_row(path, table)
+    return table
+
+
+def _check_last_row(path: Path, table: pd.DataFrame) -> None:
+    """A CSV cut short (a copy or a write that stopped midway) ends in a row with too few fields.
+
+    pandas fills the missing fields with NaN, so the table would be read as if the
+    file were whole; every row that :func:`write_table` writes has all its commas.
+    """
+    if table.empty:
+        return
+    with open(path, "rb") as handle:
+        handle.seek(0, os.SEEK_END)
+        handle.seek(max(0, handle.tell() - 65536))
+        tail = handle.read().rstrip(b"\r\n").rsplit(b"\n", 1)[-1]
+    if b'"' in tail:
+        return  # quoted fields may hold commas: counting them says nothing
+    fields = tail.count(b",") + 1
+    if fields < table.shape[1]:
+        raise ActintrackError(f"{path}: truncated table (its last line has {fields} of {table.shape[1]} fields); "
+                              "write or copy it again")
 
 
 def to_jsonable(value):

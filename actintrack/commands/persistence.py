@@ -183,6 +183,9 @@ def _analyse(name: str, stem: str, table, staging, params, note, args, inputs, s
         params = dataclasses.replace(params, points_on_curve=False,
                                      min_half_wavelength_um=min(params.min_half_wavelength_um, 0.5))
     result = estimate_persistence(table, params=params)
+    if not (result.modes["observed"] > 0).any():
+        raise ActintrackError(f"{name}: the shapes do not fluctuate (every mode variance is zero), so there is "
+                              "no persistence length to measure; a simulation needs thermal noise (--lp-over-l)")
     if simulated is not None and simulated["mubar"] > 0:
         result = dataclasses.replace(result, warnings=result.warnings + (
             f"the simulation ran in flow (mubar = {simulated['mubar']:g}): its shapes are not thermal",))
