@@ -10,7 +10,6 @@ full); 3 numerical failure; 70 internal error (a bug); 130 SIGINT; 143 SIGTERM.
 from __future__ import annotations
 
 import argparse
-import errno
 import importlib
 import pkgutil
 import signal
@@ -21,7 +20,7 @@ import warnings
 
 from . import __version__
 from . import commands as _commands_pkg
-from .errors import ActintrackError, NumericalError, Terminated
+from .errors import ActintrackError, NumericalError, Terminated, os_error_text
 
 #: Exit code of an unexpected exception (sysexits' EX_SOFTWARE).
 INTERNAL_ERROR = 70
@@ -87,18 +86,6 @@ def _install_sigterm() -> None:
         signal.signal(signal.SIGTERM, _raise_terminated)
 
 
-_OS_ADVICE = {
-    errno.ENOSPC: ("no space left on the device (disk full)", "free some space or choose another --out"),
-    errno.EDQUOT: ("disk quota exceeded", "free some space or choose another --out"),
-    errno.EACCES: ("permission denied", "choose a folder you can write to (--out) or check the file's permissions"),
-    errno.EPERM: ("operation not permitted", "choose a folder you can write to (--out)"),
-    errno.EROFS: ("read-only file system", "choose a writable folder for --out"),
-    errno.ENOENT: ("no such file or folder", "check the path"),
-    errno.EEXIST: ("already exists", "choose another --out"),
-    errno.ENOTDIR: ("a part of the path is a file, not a folder", "check the path (--out names a folder)"),
-    errno.EISDIR: ("is a folder, expected a file", "give the file's path"),
-    errno.ENAMETOOLONG: ("file name too long", "choose a shorter path"),
-}
 
 
 def describe_failure(exc: BaseException, args=None) -> tuple[int, str]:
@@ -110,7 +97,7 @@ def describe_failure(exc: BaseException, args=None) -> tuple[int, str]:
     if isinstance(exc, Terminated):
         return 143, "terminated (SIGTERM); outputs of an earlier run are left as they were"
     if isinstance(exc, OSError):
-        what, advice = _OS_ADVICE.get(exc.errno, (exc.strerror or str(exc), "check the path and --out"))
+        what, advice = os_error_text(exc)
         where = exc.filename if exc.filename is not None else getattr(args, "out", None)
         where = f"{where}: " if where is not None else ""
         if exc.filename2 is not None:

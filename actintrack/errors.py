@@ -10,6 +10,8 @@ class                     exit   meaning
 ========================  =====  ==============================================
 """
 
+import errno as _errno
+
 
 class ActintrackError(Exception):
     """A problem with the user's input: reported as one line, exit code 2.
@@ -39,3 +41,23 @@ class Terminated(BaseException):
     """
 
     exit_code = 143
+
+
+# What an OSError means to a user, and what to do about it (the command line's one line).
+_OS_ERRORS = {
+    _errno.ENOSPC: ("no space left on the device (disk full)", "free some space or choose another --out"),
+    _errno.EDQUOT: ("disk quota exceeded (disk full for you)", "free some space or choose another --out"),
+    _errno.EACCES: ("permission denied", "choose a folder you can write to (--out) or check the file's permissions"),
+    _errno.EPERM: ("operation not permitted", "choose a folder you can write to (--out)"),
+    _errno.EROFS: ("read-only file system", "choose a writable folder for --out"),
+    _errno.ENOENT: ("no such file or folder", "check the path"),
+    _errno.EEXIST: ("already exists", "choose another --out"),
+    _errno.ENOTDIR: ("a part of the path is a file, not a folder", "check the path (--out names a folder)"),
+    _errno.EISDIR: ("is a folder, expected a file", "give the file's path"),
+    _errno.ENAMETOOLONG: ("file name too long", "choose a shorter path"),
+}
+
+
+def os_error_text(exc: OSError) -> tuple[str, str]:
+    """``(what happened, what to do)`` for an ``OSError``, in words a user acts on."""
+    return _OS_ERRORS.get(exc.errno, (exc.strerror or str(exc), "check the path and --out"))

@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .errors import ActintrackError
+from .errors import ActintrackError, os_error_text
 
-__all__ = ["Staging", "staged_output", "begin_output", "output_lock", "owned_by_stem", "OutputLock", "resolve_folder"]
+__all__ = ["Staging", "staged_output", "begin_output", "output_lock", "owned_by_stem", "OutputLock", "resolve_folder", "check_folder"]
 
 #: Suffix of the lock file beside an output folder (``<out>.lock``).
 LOCK_SUFFIX = ".lock"
@@ -137,8 +137,9 @@ class OutputLock:
             except FileNotFoundError:
                 same = False
             if same:
-                os.ftruncate(fd, 0)
-                os.write(fd, f"{socket.gethostname()} {os.getpid()}\n".encode())
+                with contextlib.suppress(OSError):  # the holder's name is for messages; a full disk may refuse it
+                    os.ftruncate(fd, 0)
+                    os.write(fd, f"{socket.gethostname()} {os.getpid()}\n".encode())
                 self._fd = fd
                 return self
             os.close(fd)
@@ -176,7 +177,7 @@ def resolve_folder(out) -> Path:
         return out.absolute()
 
 
-def _check_folder(out: Path) -> None:
+def check_folder(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ActintrackError(f"{out}: is an existing file, not a folder; choose a new or existing folder "
                               "for the outputs")
@@ -341,9 +342,9 @@ def _remove(path: Path) -> None:
 
 
 def _unwritable(out: Path, exc: OSError) -> ActintrackError:
-    where = f" ({exc.filename})" if exc.filename else ""
-    return ActintrackError(f"{out}: cannot write the output folder: {exc.strerror or exc}{where}; choose a "
-                           "folder you can write to")
+    what, advice = os_error_text(exc)
+    where = f" ({exc.filename})" if exc.filename and Path(exc.filename) != out else ""
+    return ActintrackError(f"{out}: cannot write the output folder: {what}{where}; {advice}")
 
 
 def _clean_leftovers(out: Path) -> None:
@@ -381,7 +382,7 @@ def begin_output(out, owns: Callable[[str], bool]) -> Staging:
         outer = _active.get(_key(out))
     if outer is not None:
         return Staging(out=out, path=outer.path, owns=owns, in_place=outer.in_place, nested=True)
-    _check_folder(out)
+    check_folder(out)
     made = _make_parents(out.parent)
     in_place = _contains_cwd(out)
     lock = None
@@ -446,7 +447,7 @@ def output_lock(out):
         if _key(out) in _active:
             yield out
             return
-    _check_folder(out)
+    check_folder(out)
     _make_parents(out.parent)
     with OutputLock(out.parent / f"{out.name}{LOCK_SUFFIX}", out):
         marker = Staging(out=out, path=out, owns=lambda name: False, nested=True)

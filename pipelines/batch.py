@@ -1379,7 +1379,13 @@ def run_batch(campaign: Campaign, out_dir=None, *, workers: int | None = None, s
     task_function : callable, optional
         Replaces :func:`process_campaign_movie` (tests, other pipelines).
     """
+    from .execution import _check_options
+
+    _check_options(workers, retries)  # before anything is written into the folder
     out = Path(out_dir if out_dir is not None else campaign.default_out()).expanduser().resolve()
+    from actintrack.outputs import check_folder
+
+    check_folder(out)
     sweep = sweep if sweep is not None else campaign.sweep
     sweep_turns = read_sweep_turns(sweep) if sweep else None  # fail early on a bad folder
     tasks = campaign_tasks(campaign, out)

@@ -472,7 +472,11 @@ def _execute_task(task: Task, func: Callable[[TaskContext], Any], out_dir: str, 
         token = uuid.uuid4().hex
         staging = staging_root / f"{task.name}.{token[:12]}"
         staging.mkdir(parents=True)
-        (staging / _TOKEN_FILE).write_text(token)
+        try:
+            (staging / _TOKEN_FILE).write_text(token)
+        except BaseException:  # a full disk, say: no empty task folder left behind
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
         t0 = time.perf_counter()
         try:
             context = TaskContext(task=task, workdir=staging, seed_sequence=seed_sequence, attempt=attempt)
