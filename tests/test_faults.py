@@ -306,7 +306,7 @@ def test_out_is_an_existing_file(command, tmp_path):
     target = tmp_path / "results.txt"
     target.write_text("keep me\n")
     code, _, stderr = run_cli(good(command, target), cwd=tmp_path)
-    one_line(stderr, "results.txt", "not a folder")
+    one_line(stderr, "results.txt", "existing file")
     assert code == 2
     assert target.read_text() == "keep me\n"
     assert strays(tmp_path, {"results.txt"}) == []
