@@ -406,6 +406,12 @@ LONG = {
 }
 
 
+# persistence and compare of a whole movie take 5-7 s per case here (interpreter, imports, the
+# first frames): slow suite; process, simulate, sweep and batch stay in the default one.
+_SLOW_LONG = {"persistence", "compare"}
+LONG_PARAMS = [pytest.param(c, marks=pytest.mark.slow) if c in _SLOW_LONG else c for c in LONG]
+
+
 def _midway(command: str, out: Path):
     if command in ("sweep", "batch"):
         return lambda: any((out / ".staging").glob("*"))
@@ -421,7 +427,7 @@ def _earlier_outputs(command: str, out: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
                          ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("command", list(LONG))
+@pytest.mark.parametrize("command", LONG_PARAMS)
 def test_signal_midway_leaves_the_earlier_outputs(command, sig, code, word, tmp_path):
     out = tmp_path / "out"
     _earlier_outputs(command, out, tmp_path)
@@ -447,7 +453,7 @@ def test_signal_midway_leaves_the_earlier_outputs(command, sig, code, word, tmp_
     assert strays(tmp_path, {"out"}) == []
 
 
-@pytest.mark.parametrize("command", list(LONG))
+@pytest.mark.parametrize("command", LONG_PARAMS)
 def test_second_run_on_the_same_out_refuses(command, tmp_path):
     out = tmp_path / "out"
     _earlier_outputs(command, out, tmp_path)
@@ -545,6 +551,63 @@ def test_interrupt_at_every_rename_leaves_old_or_new_never_a_mix(tmp_path, monke
             assert code == 0, stderr
             old = snapshot(out)
     assert "old" in seen
+
+
+def test_out_holding_the_working_directory_is_written_in_place(tmp_path):
+    """``--out .``: the folder cannot be renamed under the shell; files are moved in, others kept."""
+    (tmp_path / "c_buckle_overlay.mp4").write_bytes(b"stale overlay of an earlier run")
+    (tmp_path / "mine.txt").write_text("keep\n")
+    inode = os.stat(tmp_path).st_ino
+    code, _, stderr = run_cli(["process", MOVIE, "--frames", "0:3", "--no-overlay", "--out", ".", "--quiet"],
+                              cwd=tmp_path)
+    assert code == 0, stderr
+    assert os.stat(tmp_path).st_ino == inode, "the working directory was swapped away under the shell"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "c_buckle_centerlines.csv", "c_buckle_frames.csv", "c_buckle_meta.json", "c_buckle_turns.csv", "mine.txt"]
+    assert (tmp_path / "mine.txt").read_text() == "keep\n"
+
+
+def test_stale_lock_and_leftovers_of_a_killed_run_are_taken_over(tmp_path):
+    """A lock file of a dead process does not block; a swap killed between its renames is repaired."""
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(good("simulate", out), cwd=tmp_path)
+    assert code == 0, stderr
+    earlier = snapshot(out)
+    # as SIGKILL between the two renames of a swap leaves it: no folder, the old one set aside,
+    # a staging folder and the lock file (whose flock the system released with the process)
+    os.rename(out, tmp_path / ".out.old-99999-deadbeef")
+    (tmp_path / ".out.staging-99999-deadbeef").mkdir()
+    (tmp_path / ".out.staging-99999-deadbeef" / "simulation_frames.csv").write_text("half written")
+    (tmp_path / "out.lock").write_text("elsewhere 99999\n")
+    code, _, stderr = run_cli(good("simulate", tmp_path / "elsewhere"), cwd=tmp_path)  # another folder: untouched
+    assert code == 0, stderr
+    assert (tmp_path / ".out.old-99999-deadbeef").is_dir()
+    # the next run on out repairs the folder first, then swaps its own outputs in
+    code, _, stderr = run_cli(good("simulate", out, rerun=True), cwd=tmp_path)
+    assert code == 0, stderr
+    assert strays(tmp_path, {"out", "elsewhere"}) == []
+    now = snapshot(out)
+    assert sorted(now) == sorted(earlier) and now["simulation_frames.csv"] != earlier["simulation_frames.csv"]
+
+
+def test_a_run_that_fails_after_writing_keeps_the_earlier_outputs(tmp_path, monkeypatch):
+    """An error late in a run (here: writing meta.json) discards everything the run staged."""
+    from actintrack import tables
+
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(good("process", out), cwd=tmp_path)
+    assert code == 0, stderr
+    before = snapshot(out)
+
+    def failing(path, meta):
+        raise OSError(28, "No space left on device")  # ENOSPC, without a file name
+
+    monkeypatch.setattr(tables, "write_meta", failing)
+    code, _, stderr = run_cli(good("process", out, rerun=True), cwd=tmp_path)
+    one_line(stderr, str(out), "disk full")
+    assert code == 2
+    assert snapshot(out) == before
+    assert strays(tmp_path, {"out"}) == []
 
 
 # ----------------------------------------------------------------------------- the one place
