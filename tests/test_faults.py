@@ -129,8 +129,11 @@ def bad(tmp_path_factory) -> dict:
     (d / "folder.tif").mkdir()
     (d / "notes.txt").write_text("not an input\n")
     (d / "frames.toml").write_bytes(FRAMES.read_bytes())  # a table given as a TOML file
+    # TOML files cut in the middle of a value, as a short copy leaves them
+    (d / "truncated_sweep.toml").write_text('[sweep]\nmu_bar_over_c = [100, 300, 10')
+    (d / "truncated_campaign.toml").write_text(f'[[movies]]\npath = "{MOVIE}')
     for key in ("truncated_tif", "truncated_centerlines_csv", "truncated_frames_csv", "table_tif", "movie_csv",
-                "folder_tif", "notes_txt", "frames_toml"):
+                "folder_tif", "notes_txt", "frames_toml", "truncated_sweep_toml", "truncated_campaign_toml"):
         stem, ext = key.rsplit("_", 1)
         files[key] = d / f"{stem}.{ext}"
     return files
@@ -229,6 +232,7 @@ BAD = [
     ("sweep-missing-file", "sweep {missing_toml}", 2, ["missing.toml", "not found"]),
     ("sweep-random-file", "sweep {random_toml}", 2, ["random.toml", "not valid toml"]),
     ("sweep-wrong-type-file", "sweep {frames_toml}", 2, ["frames.toml", "toml"]),
+    ("sweep-truncated-file", "sweep {truncated_sweep_toml}", 2, ["truncated_sweep.toml", "not valid toml"]),
     ("sweep-grid-not-a-number", "sweep --mu-bar-over-c abc", 2, ["mu_bar_over_c", "number"]),
     ("sweep-grid-negative", "sweep --mu-bar-over-c -1", 2, ["mu_bar_over_c", "positive"]),
     ("sweep-seeds-zero", "sweep --seeds 0", 2, ["seeds", "at least 1"]),
@@ -242,6 +246,7 @@ BAD = [
     ("batch-missing", "batch {missing_tif}", 2, ["missing.tif", "no such movie"]),
     ("batch-empty-campaign", "batch {empty_toml}", 2, ["empty.toml", "no movies"]),
     ("batch-random-campaign", "batch {random_toml}", 2, ["random.toml", "toml"]),
+    ("batch-truncated-campaign", "batch {truncated_campaign_toml}", 2, ["truncated_campaign.toml", "toml"]),
     ("batch-empty-manifest", "batch {empty_csv}", 2, ["empty.csv", "no rows"]),
     ("batch-random-manifest", "batch {random_csv}", 2, ["random.csv", "manifest"]),
     ("batch-wrong-type-txt", "batch {notes_txt}", 2, ["notes.txt", "not a tiff"]),
@@ -277,6 +282,37 @@ def test_bad_input_is_one_line_and_writes_nothing(argv, code, words, bad, tmp_pa
     # nothing written: no output folder, no staging folder, no lock file (a sweep or campaign that
     # failed on its options does not get as far as its folder either)
     assert strays(work, keep=set()) == [], f"left behind: {strays(work, keep=set())}"
+
+
+# A sweep or campaign goes on when one of its runs fails: exit code 1, one line naming the first
+# failure, the reason in errors/<name>.json, no result folder for it and nothing half-written.
+TASK_FAILURES = [
+    ("batch-random-movie", "batch {random_tif} --shear-rate 1 --no-report", "random", ["random.tif", "not a tiff"]),
+    ("batch-truncated-movie", "batch {truncated_tif} --shear-rate 1 --no-report", "truncated",
+     ["truncated.tif", "truncated"]),
+    # a numerical failure inside a run: steps of ~5/mubar outrun the explicit flow term (not retried:
+    # the same seed and step fail the same way)
+    ("sweep-run-blows-up", "sweep --mu-bar-over-c 7000 --lp-over-l 2 --seeds 1 --dt 5e-5 --mobility local --n 24 "
+                           "--strain 20 --output-every 5 --initial-angle-deg -10 --no-figures",
+     "mbc7000_lpL2_r0", ["SimulationBlowUpError", "smaller dt"]),
+]
+
+
+@pytest.mark.parametrize("argv, name, words", [pytest.param(a, n, w, id=i) for i, a, n, w in TASK_FAILURES])
+def test_a_failed_run_of_a_sweep_or_campaign(argv, name, words, bad, tmp_path):
+    import json
+
+    out = tmp_path / "out"
+    args = [part.format(**{k: str(v) for k, v in bad.items()}) for part in argv.split()]
+    code, _, stderr = run_cli([*args, "--workers", "0", "--quiet", "--out", out], cwd=tmp_path)
+    one_line(stderr, "1 of 1", "failed", *words)
+    assert code == 1
+    record = json.loads((out / "errors" / f"{name}.json").read_text())
+    assert record["status"] == "failed" and record["attempts"] == 1
+    results = out / ("tasks" if args[0] == "sweep" else "movies")
+    assert not (results / name).exists()
+    assert not any((out / ".staging").glob("*"))
+    assert strays(tmp_path, {"out"}) == []
 
 
 # ----------------------------------------------------------------------------- output locations
