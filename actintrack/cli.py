@@ -109,6 +109,18 @@ def describe_failure(exc: BaseException, args=None) -> tuple[int, str]:
                             "traceback and report it)")
 
 
+def _forget_interrupt() -> None:
+    """Clear CPython's note of an interrupt that escaped an ``exec()`` of a string.
+
+    An interrupt that leaves ``exec(text)`` (dataclasses and namedtuples build their
+    methods that way, so an import can be where it lands) sets a flag that makes
+    ``python -m`` kill itself with SIGINT at exit (exit status -2), although the
+    interrupt was handled here. Every ``exec`` of a string clears it first, and one
+    that succeeds leaves it clear.
+    """
+    exec("pass")  # noqa: S102 -- a constant string: resets the flag, runs nothing
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -126,6 +138,8 @@ def main(argv=None) -> int:
         raise
     except BaseException as exc:  # noqa: BLE001 -- every failure becomes one line and an exit code
         code, message = describe_failure(exc, args)
+        if isinstance(exc, KeyboardInterrupt):
+            _forget_interrupt()
         if args.debug:
             traceback.print_exc()
         message = " ".join(message.split())  # one line, whatever the message held

@@ -477,7 +477,7 @@ def test_signal_midway_leaves_the_earlier_outputs(command, sig, code, word, tmp_
         if proc.poll() is None:
             proc.kill()
     one_line(stderr.decode(), word)
-    assert proc.returncode == code
+    assert proc.returncode == code, (proc.returncode, stderr.decode())
     after = snapshot(out)
     if command in ("sweep", "batch"):
         # resumable in place: what was finished before is kept byte for byte, the interrupted
@@ -681,3 +681,19 @@ def test_console_script_exit_codes_end_to_end(tmp_path):
     assert proc.returncode == 3
     one_line(stderr.decode(), "smaller dt")
     assert strays(tmp_path, set()) == []
+
+
+def test_interrupt_inside_exec_of_a_string_still_exits_130(tmp_path):
+    """CPython flags an interrupt that escapes ``exec(string)`` (dataclasses do that on import) and
+    kills itself with SIGINT at exit, even when the interrupt was handled: exit -2, not 130. Seen in
+    the sweep's SIGINT case about one run in eight; here made certain."""
+    code = ("import actintrack.commands.theory as t, actintrack.cli as c\n"
+            "t.run = lambda args: exec('raise KeyboardInterrupt')\n"
+            "raise SystemExit(c.main(['theory']))\n")
+    # run as `python -m` runs actintrack (with -c or a script, SystemExit exits before the check)
+    (tmp_path / "interrupt_in_exec.py").write_text(code)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(REPO), os.environ.get("PYTHONPATH", "")]))
+    done = subprocess.run([sys.executable, "-m", "interrupt_in_exec"], cwd=tmp_path, env=env, capture_output=True,
+                          timeout=60)
+    one_line(done.stderr.decode(), "interrupted")
+    assert done.returncode == 130
