@@ -119,7 +119,13 @@ class OutputLock:
         except ImportError:  # Windows: no advisory locks, trust the user
             return self
         for _ in range(10):
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except PermissionError as exc:
+                try:  # another user's lock file: flock works on a read-only descriptor too
+                    fd = os.open(self.path, os.O_RDONLY)
+                except OSError:
+                    raise exc from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -384,19 +390,22 @@ def begin_output(out, owns: Callable[[str], bool]) -> Staging:
         return Staging(out=out, path=outer.path, owns=owns, in_place=outer.in_place, nested=True)
     check_folder(out)
     made = _make_parents(out.parent)
+    # The folder cannot be renamed under a shell that stands in it: then the files are moved in.
     in_place = _contains_cwd(out)
     lock = None
-    if not in_place:
-        try:
-            lock = OutputLock(out.parent / f"{out.name}{LOCK_SUFFIX}", out).acquire()
-        except OSError as exc:
-            if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS) or not out.is_dir():
-                raise _unwritable(out, exc) from None
-            in_place = True  # the parent folder is not writable, the folder may be: work inside it
+    try:
+        # Beside the folder whenever its parent can be written, whatever the mode, so that every run
+        # on the folder meets the same lock.
+        lock = OutputLock(out.parent / f"{out.name}{LOCK_SUFFIX}", out).acquire()
+    except OSError as exc:
+        if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS) or not out.is_dir():
+            raise _unwritable(out, exc) from None
+        in_place = True  # the parent folder is not writable, the folder may be: work inside it
     try:
         if in_place:
             made += _make_parents(out)
-            lock = OutputLock(out / _INSIDE_LOCK, out).acquire()
+            if lock is None:
+                lock = OutputLock(out / _INSIDE_LOCK, out).acquire()
         _clean_leftovers(out)
         if in_place:
             path = out / f"{_INSIDE_STAGING}{os.getpid()}-{uuid.uuid4().hex[:8]}"

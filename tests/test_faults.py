@@ -603,6 +603,20 @@ def test_out_holding_the_working_directory_is_written_in_place(tmp_path):
     assert (tmp_path / "mine.txt").read_text() == "keep\n"
 
 
+def test_in_place_run_meets_the_same_lock(tmp_path):
+    """``--out .`` from inside the folder and ``--out DIR`` from outside take one and the same lock."""
+    from actintrack.outputs import OutputLock
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with OutputLock(tmp_path / "out.lock", out):  # as a run from outside holds it
+        code, _, stderr = run_cli(["process", MOVIE, "--frames", "0:2", "--no-overlay", "--out", ".", "--quiet"],
+                                  cwd=out)
+    one_line(stderr, "another run", f"pid {os.getpid()}")
+    assert code == 2
+    assert list(out.iterdir()) == [] and strays(tmp_path, {"out"}) == []
+
+
 def test_stale_lock_and_leftovers_of_a_killed_run_are_taken_over(tmp_path):
     """A lock file of a dead process does not block; a swap killed between its renames is repaired."""
     out = tmp_path / "out"
