@@ -515,10 +515,8 @@ def _execute_task(task: Task, func: Callable[[TaskContext], Any], out_dir: str, 
                 _fsync(final.parent, directory=True)
             return TaskOutcome(task.name, task.key, "done", attempts=attempt, elapsed_s=elapsed,
                                result=to_jsonable(result), path=str(final))
-        except BaseException as exc:  # noqa: BLE001 -- any failure of the task is recorded, none stops the run
+        except Exception as exc:  # noqa: BLE001 -- any failure of the task is recorded, none stops the run
             shutil.rmtree(staging, ignore_errors=True)
-            if not isinstance(exc, Exception):
-                raise  # interrupted (SIGINT, SIGTERM): no half-written task folder is left behind
             earlier.append({"attempt": attempt, **_describe_error(exc)})
             if isinstance(exc, (ActintrackError, NumericalError)):
                 break  # bad input, or a blow-up with the same seed and step, fails the same way: no retry

@@ -480,10 +480,15 @@ def test_signal_midway_leaves_the_earlier_outputs(command, sig, code, word, tmp_
     assert proc.returncode == code, (proc.returncode, stderr.decode())
     after = snapshot(out)
     if command in ("sweep", "batch"):
-        # resumable in place: what was finished before is kept byte for byte, the interrupted
-        # task left no half-written folder, and nothing else changed
+        # resumable in place: what was finished before is kept byte for byte, every published task
+        # folder is complete, and the interrupted task's half-written folder (in .staging/, as a
+        # killed run leaves it too) is never published and is removed by the next run
         assert {k: v for k, v in after.items() if k in before} == before
-        assert not [k for k in after if k.startswith(".staging/")], sorted(after)
+        results = out / ("tasks" if command == "sweep" else "movies")
+        assert all((folder / "result.json").is_file() for folder in results.iterdir())
+        code, _, stderr = run_cli(good(command, out, rerun=True), cwd=tmp_path)
+        assert code == 0, stderr
+        assert not any((out / ".staging").iterdir())
     else:
         assert after == before, "an interrupted run changed the earlier outputs"
     assert strays(tmp_path, {"out"}) == []
