@@ -1108,7 +1108,8 @@ def _write_overlay(movie, run: _Pass, drawings, frames_df, path: Path, params: P
 def process_movie(path, *, out=None, pixel_size: float | None = None, frame_interval: float | None = None,
                   pixel_units: bool = False, channel: int | None = None, z: int | None = None, frames=None,
                   params: ProcessParams | None = None, quiet: bool = False, parquet: bool = False,
-                  overlay: bool = True, physics: dict | None = None, **param_overrides) -> ProcessResult:
+                  overlay: bool = True, physics: dict | None = None, corrections=None,
+                  **param_overrides) -> ProcessResult:
     """Centrelines, tracks and shape observables of a fluorescence movie.
 
     Parameters
@@ -1150,6 +1151,9 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
         nested stages (``blur_sigma_px``, ``threshold``, ``max_gap_frames``,
         ``flow_rate_nl_s``, ``y_um``, ``stage_csv``, ``y_from_velocity``,
         ``viscosity_pa_s`` ...).
+    corrections : path-like, optional
+        A corrections file (:mod:`actintrack.corrections`) applied after the
+        run; by default ``<out>/<stem>_corrections.csv`` when it exists.
 
     Returns
     -------
@@ -1265,8 +1269,11 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
                     out_dir.rmdir()  # only if still empty: a folder this run made and left unused
             raise
         shutil.rmtree(stage, ignore_errors=True)
-    return ProcessResult(frames=frames_df, centerlines=centerlines_df, meta=tables.to_jsonable(meta),
-                         paths=final, turns=turns_df)
+    result = ProcessResult(frames=frames_df, centerlines=centerlines_df, meta=tables.to_jsonable(meta),
+                           paths=final, turns=turns_df)
+    from .corrections import apply_to_result  # corrections by hand (napari, Fiji), when there are any
+
+    return apply_to_result(result, corrections)
 
 
 def _save_observables_figure(frames_df, path: Path, title: str, length_unit: str) -> Path:

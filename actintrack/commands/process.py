@@ -101,6 +101,10 @@ def add_arguments(parser) -> None:
     g.add_argument("--max-gap", type=int, default=trk.max_gap_frames, metavar="FRAMES",
                    help="frames a filament may be missing and still keep its track")
 
+    parser.add_argument("--corrections", type=Path, default=None, metavar="FILE",
+                        help="apply these corrections by hand (napari / Fiji) after the run [default: "
+                             "<out>/<stem>_corrections.csv when it exists]")
+
     g = parser.add_argument_group("overlay")
     g.add_argument("--no-overlay", action="store_true", help="write neither the overlay video nor the figure")
     g.add_argument("--overlay-format", default="mp4", choices=["mp4", "gif"], help="overlay video format")
@@ -185,7 +189,7 @@ def run(args) -> int:
     result = process_movie(
         args.movie, out=args.out, pixel_size=args.pixel_size, frame_interval=args.frame_interval,
         pixel_units=args.pixel_units, channel=args.channel, z=args.z, frames=frames, quiet=args.quiet or args.json,
-        parquet=args.parquet, overlay=not args.no_overlay, **_overrides(args))
+        parquet=args.parquet, overlay=not args.no_overlay, corrections=args.corrections, **_overrides(args))
     summary = result.summary()
     if args.json:
         print(json.dumps(_nan_to_none(summary), allow_nan=False))
