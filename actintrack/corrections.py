@@ -311,11 +311,15 @@ def corrected_tables(results: Results, corrections: pd.DataFrame, frames: pd.Dat
     corrected = []
     for (frame, filament), row in final.items():
         match = np.flatnonzero((frames["frame"].to_numpy() == frame) & (frames["filament"].to_numpy() == filament))
+        done = results.meta["frames_processed"]
+        if match.size == 0 and row.action == "move" and done["start"] <= frame < done["stop"]:
+            # a trace drawn by hand where the run found none (a filament it missed): a new row
+            frames = pd.concat([frames, _new_row(results, frame, filament, frames.columns)], ignore_index=True)
+            match = np.array([len(frames) - 1])
         if match.size == 0:
             raise ActintrackError(f"{results.stem}_corrections.csv: frame {frame}, filament {filament} is "
-                                  "not in the frames table (frames processed: "
-                                  f"{results.meta['frames_processed']['start']}:"
-                                  f"{results.meta['frames_processed']['stop']})")
+                                  f"not in the frames table (frames processed: {done['start']}:{done['stop']}; "
+                                  "only move can add a trace)")
         index = frames.index[match[0]]
         status = {"move": "ok", "delete": REJECTED}.get(row.action, row.status)
         points = None
@@ -342,12 +346,26 @@ def corrected_tables(results: Results, corrections: pd.DataFrame, frames: pd.Dat
         for name, value in new.items():
             frames.at[index, rename.get(name, name)] = value
         corrected.append({"frame": frame, "filament": filament, "action": row.action, "status": status})
+    frames = frames.sort_values(["frame", "filament"], kind="stable").reset_index(drop=True)
     columns = centerlines.columns
     centerlines = (pd.concat([lines[k] for k in sorted(lines)], ignore_index=True)[columns]
                    if lines else centerlines.iloc[:0])
     frames["n_points"] = frames["n_points"].astype(int)
     frames = _recompute_flow(frames, results)
     return frames, centerlines, corrected
+
+
+def _new_row(results: Results, frame: int, filament: int, columns) -> pd.DataFrame:
+    """An empty frames-table row for a trace drawn by hand (its time and, with a constant shear rate, strain)."""
+    interval = results.frame_interval_s
+    time_s = frame * interval if interval is not None else math.nan
+    rate = results.meta["parameters"].get("shear_rate_s")
+    row = {name: math.nan for name in columns}
+    row.update(frame=frame, filament=filament, status="no_filament", time_s=time_s, n_points=0,
+               strain=rate * time_s if rate is not None else math.nan)
+    if "shear_rate_s" in row and rate is not None:
+        row["shear_rate_s"] = float(rate)
+    return pd.DataFrame([row], columns=list(columns))
 
 
 def _recompute_flow(frames: pd.DataFrame, results: Results) -> pd.DataFrame:
