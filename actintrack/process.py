@@ -1108,7 +1108,7 @@ def _write_overlay(movie, run: _Pass, drawings, frames_df, path: Path, params: P
 def process_movie(path, *, out=None, pixel_size: float | None = None, frame_interval: float | None = None,
                   pixel_units: bool = False, channel: int | None = None, z: int | None = None, frames=None,
                   params: ProcessParams | None = None, quiet: bool = False, parquet: bool = False,
-                  overlay: bool = True, physics: dict | None = None, corrections=None,
+                  overlay: bool = True, physics: dict | None = None, corrections=None, progress=None,
                   **param_overrides) -> ProcessResult:
     """Centrelines, tracks and shape observables of a fluorescence movie.
 
@@ -1154,6 +1154,9 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
     corrections : path-like, optional
         A corrections file (:mod:`actintrack.corrections`) applied after the
         run; by default ``<out>/<stem>_corrections.csv`` when it exists.
+    progress : callable, optional
+        ``progress(n_done, n_total)`` after each frame of the detection pass
+        (a GUI's progress bar).
 
     Returns
     -------
@@ -1196,7 +1199,7 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
             if overlay and len(indices) > 1 and params.select_xy_um is None:
                 live = _LiveOverlay(stage / f"{path.stem}_overlay.mp4", params, calibration, cal, limits,
                                     movie.shape[1:], indices)
-            run = _detect_and_track(movie, indices, params, quiet, on_frame=live)
+            run = _detect_and_track(movie, indices, params, quiet, on_frame=_reporting(live, progress, len(indices)))
             if run.failed and len(run.failed) == len(indices):
                 first = next(iter(run.failed.items()))
                 raise ActintrackError(f"{path}: every frame failed in the image stages "
@@ -1274,6 +1277,21 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
     from .corrections import apply_to_result  # corrections by hand (napari, Fiji), when there are any
 
     return apply_to_result(result, corrections)
+
+
+def _reporting(on_frame, progress, n_total: int):
+    """``on_frame`` of the detection pass, calling ``progress(n_done, n_total)`` too (when given)."""
+    if progress is None:
+        return on_frame
+    done = [0]
+
+    def report(*args):
+        if on_frame is not None:
+            on_frame(*args)
+        done[0] += 1
+        progress(done[0], n_total)
+
+    return report
 
 
 def _save_observables_figure(frames_df, path: Path, title: str, length_unit: str) -> Path:

@@ -55,8 +55,7 @@ def _roifile():
     try:
         import roifile
     except ImportError:
-        raise ActintrackError("ImageJ ROI sets need the roifile package: pip install roifile "
-                              "(or pip install 'actintrack[fiji]')") from None
+        raise ActintrackError("ImageJ ROI sets need the roifile package: pip install roifile") from None
     return roifile
 
 
