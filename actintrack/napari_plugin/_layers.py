@@ -39,6 +39,7 @@ CORRECTED_COLOUR = "#ff00ff"
 #: Key of ``layer.metadata`` where the plugin keeps what a layer shows.
 METADATA_KEY = "actintrack"
 _OTHER = "#ff80c0"  # a status without a colour of its own
+_AXES = ("frame", "y", "x")  # the slider shows "frame", not napari's default "-3"
 
 
 def status_colour(status: str, corrected: bool = False) -> str:
@@ -120,13 +121,13 @@ def layer_data(results: Results, movie_path: Path | None = None, with_image: boo
     out = []
     if with_image:
         out.append((lazy_movie(results, movie_path), {
-            "name": results.stem, "scale": scale, "colormap": "gray", "units": ("", unit, unit),
+            "name": results.stem, "scale": scale, "colormap": "gray", "units": ("", unit, unit), "axis_labels": _AXES,
             "metadata": {METADATA_KEY: {**tag, "role": "movie"}}}, "image"))
     paths, features = _trace_table(results)
     colours = [status_colour(s, c) for s, c in zip(features["status"], features["corrected"])]
     out.append((paths, {
         "name": f"{results.stem} centrelines", "shape_type": "path", "scale": scale, "features": features,
-        "edge_color": colours if colours else "#00ff00", "edge_width": 1.5, "units": ("", unit, unit),
+        "edge_color": colours if colours else "#00ff00", "edge_width": 1.5, "units": ("", unit, unit), "axis_labels": _AXES,
         # a path drawn by hand: frame -1 means "the frame of its first vertex", filament 0
         "feature_defaults": {"frame": -1, "filament": 0, "status": "ok", "corrected": True, "length": np.nan,
                              "end_to_end": np.nan, "omega": np.nan, "chi_rad": np.nan, "energy": np.nan},
@@ -136,14 +137,14 @@ def layer_data(results: Results, movie_path: Path | None = None, with_image: boo
     end_features = pd.DataFrame({"filament": np.repeat(features["filament"].to_numpy(), 2),
                                  "end": np.tile(["first", "last"], len(paths))})
     out.append((ends, {"name": f"{results.stem} ends", "scale": scale, "size": 4, "face_color": "#ffa500",
-                       "border_color": "#000000", "features": end_features, "units": ("", unit, unit),
+                       "border_color": "#000000", "features": end_features, "units": ("", unit, unit), "axis_labels": _AXES,
                        "metadata": {METADATA_KEY: {**tag, "role": "ends"}}}, "points"))
     com, com_features = _com_table(results)
     track_rows = com[np.isfinite(com).all(axis=1)]
     if len(track_rows):
         tracks = track_rows[:, [0, 1, 2, 3]]  # filament, frame, row, col
         out.append((tracks, {"name": f"{results.stem} tracks (centre of mass)", "scale": scale,
-                             "tail_length": 30, "units": ("", unit, unit),
+                             "tail_length": 30, "units": ("", unit, unit), "axis_labels": _AXES,
                              "metadata": {METADATA_KEY: {**tag, "role": "tracks"}}}, "tracks"))
     placed = np.isfinite(com[:, 2:]).all(axis=1)
     marker_features = com_features[placed].reset_index(drop=True)
@@ -151,7 +152,7 @@ def layer_data(results: Results, movie_path: Path | None = None, with_image: boo
         "name": f"{results.stem} statuses", "scale": scale, "size": 5, "symbol": "disc",
         "face_color": [status_colour(s, c) for s, c in zip(marker_features["status"], marker_features["corrected"])]
         or "#00ff00",
-        "features": marker_features, "units": ("", unit, unit),
+        "features": marker_features, "units": ("", unit, unit), "axis_labels": _AXES,
         "text": {"string": "{status}", "size": 9, "color": "white", "anchor": "upper_left",
                  "translation": (0, -4 * p, 4 * p)} if len(marker_features) else None,
         "metadata": {METADATA_KEY: {**tag, "role": "statuses"}}}, "points"))
