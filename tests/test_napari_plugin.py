@@ -198,14 +198,22 @@ def test_screenshot_shows_the_traces(make_napari_viewer, folder, tmp_path, qtbot
     viewer.window._qt_window.resize(1000, 700)
     viewer.open(str(folder), plugin="actintrack")
     viewer.dims.set_current_step(0, 5)
-    viewer.reset_view()
+    for layer in viewer.layers:  # only the movie and the traces: the status marker is green too
+        layer.visible = METADATA_KEY in layer.metadata and layer.metadata[METADATA_KEY]["role"] in (
+            "movie", "centrelines")
     qtbot.wait(50)  # let the window lay out and draw once
+    viewer.reset_view()
+    qtbot.wait(50)
     image = viewer.screenshot(str(tmp_path / "viewer.png"), canvas_only=True, flash=False)
     assert (tmp_path / "viewer.png").exists()
     rgb = image[..., :3].astype(int)
     green = (rgb[..., 1] > 200) & (rgb[..., 0] < 80) & (rgb[..., 2] < 80)
-    # the ok trace of frame 5 (an 8 um filament, ~78 px long, 1.5 px wide) is drawn in green
+    # the ok trace of frame 5 (an 8 um filament: ~78 image px, 1.5 px wide) is drawn in green, as
+    # a line: its green pixels span at least a third of the movie's width on the screen
     assert green.sum() > 100
+    rows, cols = np.nonzero(green)
+    movie_width_on_screen = min(rgb.shape[:2])  # reset_view fits the 128 x 128 movie into the canvas
+    assert max(np.ptp(rows), np.ptp(cols)) > movie_width_on_screen / 3
     # and the movie is drawn under it: a grey background, not a black canvas
     grey = (np.abs(rgb[..., 0] - rgb[..., 1]) < 5) & (rgb[..., 0] > 20)
     assert grey.mean() > 0.2
