@@ -383,7 +383,7 @@ def _recompute_flow(frames: pd.DataFrame, results: Results) -> pd.DataFrame:
     return out[frames.columns]
 
 
-def apply_corrections(where, corrections=None, *, quiet: bool = True) -> Results:
+def apply_corrections(where, corrections=None) -> Results:
     """Apply a corrections file to a ``process`` output folder and rewrite its tables.
 
     Parameters
@@ -393,8 +393,6 @@ def apply_corrections(where, corrections=None, *, quiet: bool = True) -> Results
     corrections : path-like, optional
         The corrections file; default ``<folder>/<stem>_corrections.csv``. A file
         given elsewhere is applied as it is (and its path recorded).
-    quiet : bool
-        Unused (no progress bar: applying takes well under a second).
 
     Returns
     -------

@@ -13,7 +13,9 @@
    scancel while it works costs nothing (its task runs again on the other job);
    a sweep whose every job was cancelled (and whose driver was killed) resumes
    on a rerun without recomputing what had finished. Skipped where the daemons
-   cannot be started (not root, packages absent). These are `slow` tests.
+   cannot be started (not root, packages absent).
+
+All are `slow` tests (about 35 s for the Dask part, 110 s for SLURM, on 2 cores).
 
 Every process started here is stopped by its fixture's finalizer.
 """
@@ -121,6 +123,7 @@ def dask_processes(tmp_path_factory):
             log.close()
 
 
+@pytest.mark.slow
 def test_sweep_runs_on_separate_dask_workers_and_resumes(dask_processes, tmp_path):
     address, worker = dask_processes
     out = tmp_path / "sweep"
@@ -137,6 +140,7 @@ def test_sweep_runs_on_separate_dask_workers_and_resumes(dask_processes, tmp_pat
     assert again.returncode == 0 and json.loads(again.stdout)["n_skipped"] == 2
 
 
+@pytest.mark.slow
 def test_batch_runs_on_separate_dask_workers(dask_processes, tmp_path):
     address, worker = dask_processes
     out = tmp_path / "batch"

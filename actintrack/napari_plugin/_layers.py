@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..corrections import REJECTED, Results, format_points, load_results
+from ..corrections import REJECTED, Results, format_points
 
 __all__ = ["STATUS_COLOURS", "CORRECTED_COLOUR", "METADATA_KEY", "layer_data", "lazy_movie",
            "corrections_from_layer", "frame_summary", "status_colour"]
@@ -243,7 +243,3 @@ def frame_summary(results: Results, frame: int) -> str:
         lines.append(text)
     return "\n".join(lines)
 
-
-def open_results(path):
-    """:func:`load_results` for the reader (kept here so that the reader needs only this module)."""
-    return load_results(path)

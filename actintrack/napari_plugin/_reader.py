@@ -40,12 +40,13 @@ def read_results(path) -> list:
 
     The movie is left out, with a warning, when it is no longer where meta.json says.
     """
+    from ..corrections import load_results
     from ..errors import ActintrackError
-    from ._layers import layer_data, open_results
+    from ._layers import layer_data
 
     if isinstance(path, (list, tuple)):
         path = path[0]
-    results = open_results(path)
+    results = load_results(path)
     try:
         return layer_data(results)
     except ActintrackError as exc:
