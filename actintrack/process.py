@@ -1107,7 +1107,8 @@ def _write_overlay(movie, run: _Pass, drawings, frames_df, path: Path, params: P
 def process_movie(path, *, out=None, pixel_size: float | None = None, frame_interval: float | None = None,
                   pixel_units: bool = False, channel: int | None = None, z: int | None = None, frames=None,
                   params: ProcessParams | None = None, quiet: bool = False, parquet: bool = False,
-                  overlay: bool = True, physics: dict | None = None, **param_overrides) -> ProcessResult:
+                  overlay: bool = True, physics: dict | None = None, corrections=None, progress=None,
+                  **param_overrides) -> ProcessResult:
     """Centrelines, tracks and shape observables of a fluorescence movie.
 
     Parameters
@@ -1149,6 +1150,12 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
         nested stages (``blur_sigma_px``, ``threshold``, ``max_gap_frames``,
         ``flow_rate_nl_s``, ``y_um``, ``stage_csv``, ``y_from_velocity``,
         ``viscosity_pa_s`` ...).
+    corrections : path-like, optional
+        A corrections file (:mod:`actintrack.corrections`) applied after the
+        run; by default ``<out>/<stem>_corrections.csv`` when it exists.
+    progress : callable, optional
+        ``progress(n_done, n_total)`` after each frame of the detection pass
+        (a GUI's progress bar).
 
     Returns
     -------
@@ -1191,7 +1198,7 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
             if overlay and len(indices) > 1 and params.select_xy_um is None:
                 live = _LiveOverlay(stage / f"{path.stem}_overlay.mp4", params, calibration, cal, limits,
                                     movie.shape[1:], indices)
-            run = _detect_and_track(movie, indices, params, quiet, on_frame=live)
+            run = _detect_and_track(movie, indices, params, quiet, on_frame=_reporting(live, progress, len(indices)))
             if run.failed and len(run.failed) == len(indices):
                 first = next(iter(run.failed.items()))
                 raise ActintrackError(f"{path}: every frame failed in the image stages "
@@ -1258,8 +1265,26 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
                     live.writer.close()
             staging.abort()
             raise
-    return ProcessResult(frames=frames_df, centerlines=centerlines_df, meta=tables.to_jsonable(meta),
-                         paths=final, turns=turns_df)
+    result = ProcessResult(frames=frames_df, centerlines=centerlines_df, meta=tables.to_jsonable(meta),
+                           paths=final, turns=turns_df)
+    from .corrections import apply_to_result  # corrections by hand (napari, Fiji), when there are any
+
+    return apply_to_result(result, corrections)
+
+
+def _reporting(on_frame, progress, n_total: int):
+    """``on_frame`` of the detection pass, calling ``progress(n_done, n_total)`` too (when given)."""
+    if progress is None:
+        return on_frame
+    done = [0]
+
+    def report(*args):
+        if on_frame is not None:
+            on_frame(*args)
+        done[0] += 1
+        progress(done[0], n_total)
+
+    return report
 
 
 #: Endings after ``<stem>`` of the files ``process_movie`` writes (replaced or removed by a rerun).
