@@ -55,6 +55,7 @@ __all__ = [
     "j_shape",
     "u_hairpin",
     "s_shape",
+    "alpha_loop",
     "worm_like_chain",
     "worm_like_chains",
     "ShapeSequence",
@@ -434,6 +435,56 @@ def s_shape(length_um: float, radius_um: float, fold_starts_um: tuple[float, flo
     return centerline_from_curvature([a1, arc, max(middle, 0.0), arc, a2], [0.0, kappa, 0.0, -kappa, 0.0],
                                      start_angle_rad=orientation_rad, center_um=center_um,
                                      n_points=n_points)
+
+
+def alpha_loop(length_um: float, loop_radius_um: float, loop_start_um: float | None = None, *,
+               crossing_angle_rad: float = np.pi / 3, orientation_rad: float = 0.0,
+               center_um=(0.0, 0.0), n_points: int = DEFAULT_N_POINTS) -> np.ndarray:
+    """An alpha loop: a straight filament that loops once and crosses itself.
+
+    From ``s = 0``: an arm in direction ``orientation + crossing_angle / 2``,
+    a circular arc of radius ``R`` turning counter-clockwise (clockwise for
+    ``R < 0``) by ``2 pi - crossing_angle``, and an arm in direction
+    ``orientation - crossing_angle / 2``. The two arms cross each other at
+    ``crossing_angle`` a distance ``|R| tan(crossing_angle / 2)`` before the
+    arc begins and after it ends (when both arms are that long), which makes
+    the Greek letter alpha. The loop is ``2 |R|`` across.
+
+    Parameters
+    ----------
+    length_um : float
+        Contour length ``L`` (um).
+    loop_radius_um : float
+        Signed radius of the loop (um).
+    loop_start_um : float, optional
+        Arclength where the arc begins (um); default puts the loop in the
+        middle. Moving it moves the loop along the filament.
+    crossing_angle_rad : float
+        Angle between the arms where they cross (rad, in (0, pi)).
+    orientation_rad : float
+        Direction of the bisector of the two arms (rad).
+    center_um : (x, y)
+        Centre of mass (um).
+    n_points : int
+        Number of points.
+    """
+    length = _positive("length_um", length_um)
+    radius = _finite("loop_radius_um", loop_radius_um)
+    if radius == 0:
+        raise ActintrackError("loop_radius_um: must be non-zero")
+    beta = _finite("crossing_angle_rad", crossing_angle_rad)
+    if not 0 < beta < np.pi:
+        raise ActintrackError(f"crossing_angle_rad: must lie in (0, pi), got {beta}")
+    turning = 2 * np.pi - beta
+    arc = abs(radius) * turning
+    start = (length - arc) / 2 if loop_start_um is None else _finite("loop_start_um", loop_start_um)
+    if start < 0 or start + arc > length * (1 + 1e-12):
+        raise ActintrackError(
+            f"alpha_loop: the loop ({arc:.4g} um of arc from s = {start:.4g} um) must fit in L = {length:.4g} um")
+    sign = np.sign(radius)
+    return centerline_from_curvature([start, arc, max(length - start - arc, 0.0)], [0.0, sign / abs(radius), 0.0],
+                                     start_angle_rad=_finite("orientation_rad", orientation_rad) + sign * beta / 2,
+                                     center_um=center_um, n_points=n_points)
 
 
 # ------------------------------------------------------- worm-like chain

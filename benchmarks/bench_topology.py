@@ -1,0 +1,257 @@
+"""Folds, loops and crossings: is every ``ok`` right, and how many are ``ok`` (issue 13).
+
+Rendered movies of known truth (0.103 um/px, Gaussian PSF sigma 1.3 px,
+peak SNR about 10) of the topologically hard classes, each processed by
+:func:`actintrack.process.process_movie` (default parameters) and compared
+with the renderer's truth:
+
+- ``hairpin 0.45um`` ... ``hairpin 1.2um``: U hairpins whose arms run that far
+  apart centre to centre (fold radius half of it), the fold moving along
+  the 8 um filament from frame to frame;
+- ``J hook``: the fold near one end, the folded-back 0.8-2.5 um hook lying
+  0.6 um beside the body;
+- ``alpha loop``: a 14 um filament with a loop 1.5-3 um across that crosses
+  itself at 60 deg and travels along the filament;
+- ``end curl``: an 8 um filament whose end curls round (radius 0.6 um,
+  270-340 deg) until its tip touches its own body;
+- ``X 30deg`` / ``X 60deg`` / ``X 90deg``: a 6 um filament sliding across a
+  9 um one at that angle;
+- ``T contact``: a 5 um filament whose end touches the side of an 8 um one;
+- ``< contact``: two 6 um filaments whose ends meet at 20-40 deg.
+
+Every ``ok`` row of the output is matched to the true filament its
+centreline runs along (mean distance of its points to the true curve) and
+scored: ``|dL|/L`` and the energy score ``|dE| / (0.15 E + 0.5)``. A
+**silent error** is an ``ok`` row with ``|dL|/L > 5 %`` or score > 1 (a
+trace that is not the filament, or that misses part of it). Per class the
+table prints: true filament-frames ``n``; ``ok %`` (filament-frames with an
+``ok`` row); ``right %`` (with an ``ok`` row that is not a silent error);
+the medians of ``|dL|/L`` and ``|dE|`` and of the score over the ``ok``
+rows; ``silent`` (silent errors / ``ok`` rows); ``1 id %`` (for classes of
+two filaments: the share of a filament's frames that are ``ok`` under its
+most frequent track id, the worse of the two filaments); and the other
+statuses. The last line is the silent-error share over the whole benchmark
+(target below 1 %).
+
+Run: ``python benchmarks/bench_topology.py [--quick] [--frames N] [--only TEXT]``
+(``--quick``: 8 frames per class, about a minute; default 16).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+from actintrack import synthetic  # noqa: E402
+from actintrack.process import process_movie  # noqa: E402
+from actintrack.render import RenderParams, image_center_um, photons_per_um_for_snr, render_movie  # noqa: E402
+
+PIXEL_SIZE_UM = 0.103
+PSF_SIGMA_PX = 1.3
+SNR = 10.0
+SHAPE = (192, 192)  # 19.8 um: room for the 14 um alpha loop
+#: A trace whose points lie further than this (um, mean) from every true
+#: filament is matched to none (counted as a silent error: a shape made up).
+MATCH_UM = 0.5
+
+
+def render_params(seed: int = 11, snr: float = SNR) -> RenderParams:
+    base = RenderParams(pixel_size_um=PIXEL_SIZE_UM, psf_sigma_px=PSF_SIGMA_PX, shape=SHAPE, seed=seed)
+    return RenderParams(pixel_size_um=PIXEL_SIZE_UM, psf_sigma_px=PSF_SIGMA_PX, shape=SHAPE, seed=seed,
+                        photons_per_um=photons_per_um_for_snr(snr, base))
+
+
+def _unit(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle), np.sin(angle)])
+
+
+def _rod_from(start_um, angle: float, length: float) -> np.ndarray:
+    """A straight rod (um) starting at ``start_um`` in direction ``angle``."""
+    start = np.asarray(start_um, dtype=float)
+    return synthetic.straight_rod(length, angle, start + 0.5 * length * _unit(angle))
+
+
+def classes(n: int, center, rng: np.random.Generator) -> dict:
+    """Per class: n frames, each a list of true centrelines (um), filament 0 first."""
+    k = np.arange(n) / max(n - 1, 1)  # 0 .. 1 over the movie
+    jitter = lambda: center + rng.uniform(-0.5, 0.5, 2) * PIXEL_SIZE_UM  # sub-pixel placement
+    out = {}
+    for sep in (0.45, 0.6, 0.8, 1.2):
+        radius = sep / 2
+        free = 8.0 - np.pi * radius
+        out[f"hairpin {sep}um"] = [[synthetic.u_hairpin(8.0, radius, free * (0.15 + 0.7 * f),
+                                                        orientation_rad=0.3 + 0.8 * f, center_um=jitter(),
+                                                        n_points=321)] for f in k]
+    out["J hook"] = [[synthetic.u_hairpin(8.0, 0.3, 8.0 - 0.3 * np.pi - (0.8 + 1.7 * f),
+                                          orientation_rad=-0.4 + 0.8 * f, center_um=jitter(), n_points=321)]
+                     for f in k]
+    out["alpha loop"] = []
+    for j, f in enumerate(k):
+        radius = 0.75 + 0.75 * ((j * 0.37) % 1.0)  # 1.5-3 um across, in no particular order
+        arc = radius * (2 * np.pi - np.pi / 3)
+        start = 2.0 + f * (14.0 - arc - 4.0)  # the loop travels along the filament
+        out["alpha loop"].append([synthetic.alpha_loop(14.0, radius, start, crossing_angle_rad=np.pi / 3,
+                                                       orientation_rad=0.2 * f, center_um=jitter(),
+                                                       n_points=401)])
+    out["end curl"] = [[synthetic.j_shape(8.0, 0.6, np.pi * (1.5 + 0.4 * f), orientation_rad=-0.3 + 0.6 * f,
+                                          center_um=jitter(), n_points=321)] for f in k]
+    for angle_deg in (30, 60, 90):
+        frames = []
+        for f in k:
+            a0 = 0.2 + 0.3 * f
+            theta = np.radians(angle_deg)
+            c0 = jitter()
+            fil0 = synthetic.straight_rod(9.0, a0, c0)
+            # filament 1 slides across filament 0 along filament 0's normal
+            c1 = c0 + _unit(a0) * 1.0 + _unit(a0 + np.pi / 2) * (-2.5 + 5.0 * f)
+            fil1 = synthetic.straight_rod(6.0, a0 + theta, c1)
+            frames.append([fil0, fil1])
+        out[f"X {angle_deg}deg"] = frames
+    frames = []
+    for f in k:
+        a0 = -0.3 + 0.5 * f
+        c0 = jitter()
+        fil0 = synthetic.straight_rod(8.0, a0, c0)
+        contact = c0 + _unit(a0) * (-2.0 + 4.0 * f)
+        # the 5 um filament starts at the other's centreline plus the gap
+        angle = a0 + np.pi / 2 + np.radians(20.0) * np.sin(7.0 * f)
+        fil1 = _rod_from(contact + _unit(angle) * 0.05, angle, 5.0)
+        frames.append([fil0, fil1])
+    out["T contact"] = frames
+    frames = []
+    for f in k:
+        a0 = 0.4 * f
+        opening = np.radians(20.0 + 20.0 * f)
+        vertex = jitter() - 2.5 * _unit(a0)
+        fil0 = _rod_from(vertex, a0 + opening / 2, 6.0)
+        fil1 = _rod_from(vertex + 0.05 * _unit(a0), a0 - opening / 2, 6.0)
+        frames.append([fil0, fil1])
+    out["< contact"] = frames
+    return out
+
+
+def _curves(centerlines: pd.DataFrame) -> dict:
+    """(frame, filament) -> (N, 2) points in um."""
+    return {key: g[["x_um", "y_um"]].to_numpy() for key, g in centerlines.groupby(["frame", "filament"])}
+
+
+def _mean_distance(points: np.ndarray, curve: np.ndarray) -> float:
+    """Mean distance (um) of ``points`` to the polyline vertices of ``curve`` (densely sampled)."""
+    d = np.hypot(points[:, None, 0] - curve[None, :, 0], points[:, None, 1] - curve[None, :, 1])
+    return float(d.min(axis=1).mean())
+
+
+def compare(frames: pd.DataFrame, centerlines: pd.DataFrame, truth) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Score every ok row against the true filament it runs along.
+
+    Returns (ok rows with their match and errors, one row per true filament-frame).
+    """
+    true_curves = _curves(truth.centerlines)
+    true_rows = truth.frames.set_index(["frame", "filament"])
+    got_curves = _curves(centerlines)
+    scored = []
+    for _, row in frames[frames["status"] == "ok"].iterrows():
+        key = (row["frame"], row["filament"])
+        pts = got_curves.get(key)
+        candidates = [(fil, c) for (fr, fil), c in true_curves.items() if fr == row["frame"]]
+        best, best_d = None, np.inf
+        if pts is not None:
+            for fil, curve in candidates:
+                d = _mean_distance(pts[:: max(1, len(pts) // 80)], curve)
+                if d < best_d:
+                    best, best_d = fil, d
+        entry = {"frame": row["frame"], "track": row["filament"], "true_filament": best, "distance_um": best_d}
+        if best is not None and best_d < MATCH_UM:
+            t = true_rows.loc[(row["frame"], best)]
+            entry["dL"] = abs(row["length_um"] - t["length_um"]) / t["length_um"]
+            entry["dE"] = abs(row["energy"] - t["energy"])
+            entry["E_score"] = entry["dE"] / (0.15 * t["energy"] + 0.5)
+        else:  # runs along no true filament: made up
+            entry.update(dL=np.inf, dE=np.inf, E_score=np.inf, true_filament=None)
+        entry["silent"] = bool(entry["dL"] > 0.05 or entry["E_score"] > 1.0)
+        scored.append(entry)
+    scored = pd.DataFrame(scored, columns=["frame", "track", "true_filament", "distance_um", "dL", "dE",
+                                           "E_score", "silent"])
+    per_truth = []
+    statuses = frames.groupby("frame")["status"].apply(list).to_dict()
+    for (frame, fil), _ in true_rows[true_rows["status"] != "no_filament"].iterrows():
+        mine = scored[(scored["frame"] == frame) & (scored["true_filament"] == fil)]
+        per_truth.append({"frame": frame, "filament": fil, "ok": len(mine) > 0,
+                          "right": bool(len(mine) and (~mine["silent"]).any()),
+                          "track": int(mine["track"].iloc[0]) if len(mine) else -1,
+                          "statuses": statuses.get(frame, [])})
+    return scored, pd.DataFrame(per_truth)
+
+
+def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path) -> dict:
+    stem = "".join(ch if ch.isalnum() else "_" for ch in name)
+    path = workdir / f"{stem}.tif"
+    _, truth = render_movie(frames_um, params, path, frame_interval_s=0.1)
+    result = process_movie(path, out=workdir / f"{stem}_out", quiet=True, overlay=False)
+    scored, per_truth = compare(result.frames, result.centerlines, truth)
+    n_fil = int(per_truth["filament"].nunique())
+    one_id = np.nan
+    if n_fil > 1:
+        shares = []
+        for _, g in per_truth.groupby("filament"):
+            ids = Counter(t for t in g["track"] if t >= 0)
+            shares.append(ids.most_common(1)[0][1] / len(g) if ids else 0.0)
+        one_id = min(shares)
+    other = Counter(s for lst in result.frames.groupby("frame")["status"].apply(list) for s in lst if s != "ok")
+    ok = scored
+    return {"class": name, "n": len(per_truth), "ok": per_truth["ok"].mean(), "right": per_truth["right"].mean(),
+            "dL_med": float(np.median(ok["dL"])) if len(ok) else np.nan,
+            "dE_med": float(np.median(ok["dE"])) if len(ok) else np.nan,
+            "score_med": float(np.median(ok["E_score"])) if len(ok) else np.nan,
+            "n_ok_rows": len(ok), "n_silent": int(ok["silent"].sum()), "one_id": one_id,
+            "other": ", ".join(f"{k} {v}" for k, v in other.most_common())}
+
+
+def print_table(rows: list) -> None:
+    print(f"\n{'class':15s} {'n':>3s} {'ok %':>5s} {'right %':>7s} {'|dL|/L %':>8s} {'|dE|':>6s} "
+          f"{'score':>6s} {'silent':>7s} {'1 id %':>6s}  other statuses (rows)")
+    for r in rows:
+        one_id = "" if not np.isfinite(r["one_id"]) else f"{100 * r['one_id']:.0f}"
+        print(f"{r['class']:15s} {r['n']:3d} {100 * r['ok']:5.0f} {100 * r['right']:7.0f} "
+              f"{100 * r['dL_med']:8.2f} {r['dE_med']:6.2f} {r['score_med']:6.2f} "
+              f"{r['n_silent']:3d}/{r['n_ok_rows']:<3d} {one_id:>6s}  {r['other']}")
+    n_ok = sum(r["n_ok_rows"] for r in rows)
+    n_silent = sum(r["n_silent"] for r in rows)
+    share = n_silent / n_ok if n_ok else float("nan")
+    print(f"silent errors over the whole benchmark: {n_silent} of {n_ok} ok rows = {100 * share:.1f} %")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=16, help="frames per class")
+    ap.add_argument("--quick", action="store_true", help="8 frames per class")
+    ap.add_argument("--only", default=None, help="run only classes whose name contains this text")
+    ap.add_argument("--snr", type=float, default=SNR)
+    args = ap.parse_args(argv)
+    n = 8 if args.quick else args.frames
+    started = time.perf_counter()
+    params = render_params(snr=args.snr)
+    rng = np.random.default_rng(20240613)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_topology_") as tmp:
+        for name, frames_um in classes(n, image_center_um(params), rng).items():
+            if args.only and args.only not in name:
+                continue
+            rows.append(run_class(name, frames_um, params, Path(tmp)))
+    print(f"peak SNR {args.snr:g}, {n} frames per class")
+    print_table(rows)
+    print(f"({time.perf_counter() - started:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
