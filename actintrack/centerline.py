@@ -120,6 +120,8 @@ __all__ = [
     "refine_centerline",
     "fit_end",
     "trim_end_hooks",
+    "end_touches_body",
+    "unexplained_ridge",
     "trace_object",
     "detect_filaments",
     "STATUSES",
@@ -206,6 +208,29 @@ class CenterlineParams:
         Dilation (px) of the objects when matching priors.
     max_trails : int
         Cap on the trails enumerated when a prior is matched to a graph.
+    min_prior_cost_margin : float
+        With a prior, the best candidate trail must score at least this much
+        better than the next (score: relative length error plus half the
+        mean distance to the prior over its length plus 0.1 x turning / pi;
+        0.1 is a 10 % length difference) to settle a junction whose pairing
+        alone is ambiguous. On the 30 deg crossings of
+        ``benchmarks/bench_topology.py`` wrong trails (5-8 % short, along the
+        other filament's arm) won by 0.06-0.08, after the prior had drifted
+        with the merged object's centre of mass.
+    max_unexplained_ridge_px : float
+        Ridge light the centreline does not explain (px of line points, see
+        :func:`unexplained_ridge`) above this makes the object
+        ``self_contact`` (beside the centreline) or ``ambiguous``; 0 turns
+        the check off. 6 px (0.6 um) is shorter than the shortest hook the
+        benchmarks hold (0.8 um) and longer than the stubs noise leaves.
+    ridge_explain_px : float
+        A line point within this distance (px) of the centreline is its
+        own; below half the arm separation of the tightest hairpin resolved
+        (0.45 um = 4.4 px), above the line points' scatter (about 0.3 px at
+        SNR 4).
+    ridge_sigma_px, ridge_high_snr, ridge_low_snr : float
+        Scale (px) and hysteresis thresholds (noise sigmas) of the ridge
+        detector (:class:`actintrack.ridge.RidgeParams`).
     end_hook_px : float
         A skeleton path that turns sharply within this arclength (px) of one
         of its ends, where the rest of the path runs straight on, is cut
@@ -246,6 +271,12 @@ class CenterlineParams:
     prior_min_overlap: float = 0.3
     prior_match_radius_px: float = 4.0
     max_trails: int = 500
+    min_prior_cost_margin: float = 0.1
+    max_unexplained_ridge_px: float = 6.0
+    ridge_explain_px: float = 1.5
+    ridge_sigma_px: float = 1.0
+    ridge_high_snr: float = 6.0
+    ridge_low_snr: float = 3.0
     end_hook_px: float = 6.0
     end_hook_deg: float = 40.0
 
@@ -846,16 +877,6 @@ def _trails(graph: SkeletonGraph, max_trails: int) -> list:
     return found
 
 
-def _turning_at_nodes(graph: SkeletonGraph, strand: _Strand) -> float:
-    """Total deflection (rad) of a strand at the junctions it passes."""
-    total = 0.0
-    for (k1, r1), (k2, r2) in zip(strand.steps[:-1], strand.steps[1:]):
-        d_in = _outward(graph, k1, 1 if not r1 else 0)  # leaving the node backwards along edge 1
-        d_out = _outward(graph, k2, 0 if not r2 else 1)
-        total += math.acos(float(np.clip(-np.dot(d_in, d_out), -1.0, 1.0)))
-    return total
-
-
 def _mean_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric mean nearest-point distance between two point sets (px)."""
     a = a[:: max(1, len(a) // 60)]
@@ -917,99 +938,201 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
                                     for m in margins.values()]
 
     if prior is not None:
-        candidates, seen = [], set()
-        for cand in _trails(graph, params.max_trails) + [s for s in strands if not s.closed]:
-            key = frozenset(k for k, _ in cand.steps)
-            if key not in seen:  # each trail is found from both of its ends
-                seen.add(key)
-                candidates.append(cand)
-        best, best_cost, costs = None, math.inf, []
-        prior_pts = np.asarray(prior.points_rc, dtype=float)
-        for cand in candidates:
-            pts = cand.points(graph)
-            length = _strand_length(graph, cand) + end_allowance_px
-            length_err = abs(length - prior.length_px) / prior.length_px
-            dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
-            turning = _turning_at_nodes(graph, cand) / math.pi
-            cost = length_err + 0.5 * dist + 0.1 * turning
-            costs.append(cost)
-            if cost < best_cost:
-                best, best_cost = cand, cost
-        info["n_candidates"] = len(candidates)
-        if best is None:
+        main, prior_info = _best_trail_for_prior(graph, strands, params, prior, end_allowance_px,
+                                                 partner, margins)
+        info.update(prior_info)
+        if main is None:
             return PathChoice(None, "ambiguous", info)
-        costs.sort()
-        info["prior_cost"] = round(best_cost, 4)
-        info["prior_cost_margin"] = round(costs[1] - costs[0], 4) if len(costs) > 1 else None
-        pts = best.points(graph)
-        revisits = len(best.nodes) - len(set(best.nodes))
-        info["self_crossings"] = revisits
-        # Every junction the chosen trail touches is where another strand's
-        # light (debris, another filament, the filament's own other arm)
-        # lies on top of this one: the refinement must not fit profiles
-        # there, exactly as on the path chosen without a prior. (Without
-        # this, a piece of debris crossing a tracked filament pulled a few
-        # profile fits sideways; the smoothing criterion then read the kink
-        # as signal and E came out tens of B/L too high while the length
-        # and omega stayed right, so nothing flagged the frame.)
-        info["crossing_nodes"] = [np.asarray(graph.nodes[n]).tolist()
-                                  for n in sorted(set(best.nodes)) if graph.kinds[n] == "junction"]
-        return PathChoice(pts, "ok", info)
+    else:
+        order = np.argsort(lengths)[::-1]
+        main = strands[order[0]]
+        info["n_strands"] = len(strands)
+        info["strand_lengths_px"] = [round(lengths[i], 1) for i in order[:5]]
+        if len(lengths) > 1 and lengths[order[1]] > 0.75 * lengths[order[0]]:
+            # Two strands of similar length: which one is "the" filament is a
+            # tracking question, but their crossing is resolved; note it.
+            info["crossing_object_px"] = round(lengths[order[1]], 1)
+    return _judge_trail(graph, main, margins, params, info, prior_resolved=prior is not None and
+                        info.get("prior_cost_margin") is not None
+                        and info["prior_cost_margin"] >= params.min_prior_cost_margin)
 
-    order = np.argsort(lengths)[::-1]
-    main = strands[order[0]]
-    info["n_strands"] = len(strands)
-    info["strand_lengths_px"] = [round(lengths[i], 1) for i in order[:5]]
+
+def _trail_key(trail: _Strand) -> tuple:
+    """The same trail found from either end gets the same key (the two ways
+    round a loop, which use the same edges in opposite orders, do not)."""
+    forward = tuple(trail.steps)
+    backward = tuple((k, not rev) for k, rev in reversed(trail.steps))
+    return min(forward, backward)
+
+
+def _passage_deflections(graph: SkeletonGraph, strand: _Strand) -> list:
+    """Deflection (rad) of a strand at each junction it passes through."""
+    out = []
+    for (k1, r1), (k2, r2) in zip(strand.steps[:-1], strand.steps[1:]):
+        d_in = _outward(graph, k1, 1 if not r1 else 0)
+        d_out = _outward(graph, k2, 0 if not r2 else 1)
+        out.append(math.acos(float(np.clip(-np.dot(d_in, d_out), -1.0, 1.0))))
+    return out
+
+
+def _against_pairing(graph: SkeletonGraph, strand: _Strand, partner: dict, margins: dict,
+                     min_margin: float) -> bool:
+    """Whether a strand passes a confidently paired junction other than as paired."""
+    for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
+        if margins.get(node, math.inf) < min_margin:
+            continue
+        arriving = (k1, 0) if r1 else (k1, 1)
+        leaving = (k2, 1) if r2 else (k2, 0)
+        if partner.get(arriving) != leaving:
+            return True
+    return False
+
+
+def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: CenterlineParams, prior: Prior,
+                          end_allowance_px: float, partner: dict, margins: dict):
+    """The trail that best explains the prior, and the margin to the next.
+
+    Every trail between tips (edges used at most once) and every open strand
+    of the pairing is a candidate, each found once (found from its two ends,
+    it is one candidate; the two ways round a loop are two). A candidate
+    that deflects by more than ``max_deflection_deg`` at a junction it passes
+    is not a filament (a filament does not turn a corner; that limit is what
+    pairs branches without a prior too) and is dropped, and so is one that
+    passes a junction against its pairing where the pairing is confident
+    (margin at least ``min_pairing_margin_deg``): the prior decides only
+    where the geometry does not. The rest are scored
+    by the relative length error against the prior, the mean distance to the
+    prior's centreline over its length (weight 0.5) and the turning at the
+    junctions over pi (weight 0.1); the margin between the best and the
+    second-best score is recorded (``prior_cost_margin``).
+    """
+    max_defl = math.radians(params.max_deflection_deg)
+    candidates, seen, n_cornered = [], set(), 0
+    for cand in _trails(graph, params.max_trails) + [s for s in strands if not s.closed]:
+        key = _trail_key(cand)
+        if key in seen:
+            continue
+        seen.add(key)
+        deflections = _passage_deflections(graph, cand)
+        if (deflections and max(deflections) > max_defl) or _against_pairing(
+                graph, cand, partner, margins, math.radians(params.min_pairing_margin_deg)):
+            n_cornered += 1
+            continue
+        candidates.append((cand, sum(deflections)))
+    info = {"n_candidates": len(candidates), "n_cornered_candidates": n_cornered}
+    if not candidates:
+        return None, info
+    prior_pts = np.asarray(prior.points_rc, dtype=float)
+    scored = []
+    for cand, turning in candidates:
+        pts = cand.points(graph)
+        length = _strand_length(graph, cand) + end_allowance_px
+        length_err = abs(length - prior.length_px) / prior.length_px
+        dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
+        scored.append((length_err + 0.5 * dist + 0.1 * turning / math.pi, len(scored)))
+    scored.sort()
+    best_cost, best = scored[0]
+    info["prior_cost"] = round(best_cost, 4)
+    info["prior_cost_margin"] = round(scored[1][0] - best_cost, 4) if len(scored) > 1 else math.inf
+    return candidates[best][0], info
+
+
+def _judge_trail(graph: SkeletonGraph, main: _Strand, margins: dict, params: CenterlineParams, info: dict,
+                 prior_resolved: bool = False) -> PathChoice:
+    """The rules a chosen trail must pass to be the filament, with or without a prior.
+
+    - a closed trail is a loop (``self_contact``);
+    - a junction it passes (or ends on) whose best pairing beats the next by
+      less than ``min_pairing_margin_deg`` is ``ambiguous``, unless a prior
+      chose the trail by at least ``min_prior_cost_margin`` over the next
+      candidate (the prior is the evidence that resolves it);
+    - a trail ending on a junction touches itself there if it passes that
+      junction elsewhere (``self_contact``), else something unexplained
+      (``ambiguous``);
+    - every piece of skeleton left off the trail must reach a tip (another
+      object crossing or touching the filament, a side branch); a piece
+      between junctions or closed on itself is part of the filament that the
+      trail does not explain (``self_contact`` if it hangs on the trail,
+      else ``ambiguous``). Pieces shorter than ``spur_length_px`` are
+      ignored.
+
+    ``self_crossings`` counts the trail's passes through a junction it has
+    passed before (an alpha loop passes its crossing twice).
+    """
     pts = main.points(graph)
     passed = [n for n in main.nodes[1:-1] if graph.kinds[n] == "junction"]
+    info["self_crossings"] = len(passed) - len(set(passed))
     if main.closed:
         info["loop"] = True
         info["best_guess_rc"] = pts
         return PathChoice(None, "self_contact", info)
+    min_margin = math.radians(params.min_pairing_margin_deg)
     unsure = [n for n in set(passed) | {main.nodes[0], main.nodes[-1]}
               if graph.kinds[n] == "junction" and margins.get(n, math.inf) < min_margin]
-    info["self_crossings"] = len(passed) - len(set(passed))
-    if unsure:
+    if unsure and not prior_resolved:
         info["ambiguous_junctions"] = len(unsure)
         info["best_guess_rc"] = pts
         return PathChoice(None, "ambiguous", info)
     ends_at_junction = [n for n in (main.nodes[0], main.nodes[-1]) if graph.kinds[n] == "junction"]
     if ends_at_junction:
-        # The strand stops at a junction: a filament end touching another
+        # The trail stops at a junction: a filament end touching another
         # part of itself (a 'P' or '6') or a side branch we could not pair.
         info["ends_at_junction"] = len(ends_at_junction)
         info["best_guess_rc"] = pts
-        # If the strand's own nodes include that junction elsewhere, it
-        # touches itself; otherwise it is a T with something else.
         touches_self = any(n in main.nodes[1:-1] for n in ends_at_junction)
         return PathChoice(None, "self_contact" if touches_self else "ambiguous", info)
-    # Every other strand must be explained as a separate object crossing
-    # this one: tip to tip (debris or another filament passing straight
-    # through a junction). A strand that stops at a junction is a piece of
-    # skeleton the pairing could not place; if that junction is on the main
-    # strand, it is most likely part of the same filament (a fold or a loop
-    # whose crossing the skeleton blurred).
+    used = {k for k, _ in main.steps}
     main_nodes = set(main.nodes)
-    for i in order[1:]:
-        other = strands[i]
-        if lengths[i] < params.spur_length_px:
+    for piece_edges, piece_nodes in _leftover_pieces(graph, used):
+        length = float(sum(graph.edges[k].length for k in piece_edges))
+        if length < params.spur_length_px:
             continue
-        end_nodes = [other.nodes[0], other.nodes[-1]]
-        # tip to tip: an object crossing; tip to junction: a side branch (a
-        # debris stub whose other half was pruned, or another object's end
-        # touching); junction to junction or closed: unexplained
-        explained = (not other.closed) and any(graph.kinds[n] == "tip" for n in end_nodes)
-        if not explained:
-            info["unexplained_strand_px"] = round(lengths[i], 1)
-            info["best_guess_rc"] = pts
-            on_main = other.closed or any(n in main_nodes for n in end_nodes if graph.kinds[n] == "junction")
-            return PathChoice(None, "self_contact" if on_main else "ambiguous", info)
-    if len(lengths) > 1 and lengths[order[1]] > 0.75 * lengths[order[0]]:
-        # Two strands of similar length: which one is "the" filament is a
-        # tracking question, but their crossing is resolved; note it.
-        info["crossing_object_px"] = round(lengths[order[1]], 1)
-    info["crossing_nodes"] = [np.asarray(graph.nodes[n]).tolist() for n in set(passed)]
+        if any(graph.kinds[n] == "tip" for n in piece_nodes):
+            continue  # reaches a tip: another object crossing or touching, a side branch
+        info["unexplained_strand_px"] = round(length, 1)
+        info["best_guess_rc"] = pts
+        on_main = any(n in main_nodes for n in piece_nodes)
+        return PathChoice(None, "self_contact" if on_main else "ambiguous", info)
+    info["crossing_nodes"] = [np.asarray(graph.nodes[n]).tolist() for n in sorted(set(main.nodes))
+                              if graph.kinds[n] == "junction"]
+    # what the trail leaves to other objects (their light is not this filament's)
+    info["other_strands_rc"] = [graph.edges[k].points for k in range(len(graph.edges)) if k not in used]
     return PathChoice(pts, "ok", info)
+
+
+def _leftover_pieces(graph: SkeletonGraph, used: set) -> list:
+    """Connected pieces of the edges not in ``used``: [(edge indices, node set)].
+
+    Two left-over edges belong to one piece when they share a node that is
+    not a tip.
+    """
+    rest = [k for k in range(len(graph.edges)) if k not in used]
+    parent = {k: k for k in rest}
+
+    def find(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    by_node: dict = {}
+    for k in rest:
+        e = graph.edges[k]
+        for n in {e.a, e.b}:
+            by_node.setdefault(n, []).append(k)
+    for n, ks in by_node.items():
+        for k in ks[1:]:
+            parent[find(k)] = find(ks[0])
+    groups: dict = {}
+    for k in rest:
+        groups.setdefault(find(k), []).append(k)
+    out = []
+    for ks in groups.values():
+        nodes = set()
+        for k in ks:
+            nodes.update((graph.edges[k].a, graph.edges[k].b))
+        out.append((ks, nodes))
+    return out
 
 
 # ==========================================================================
@@ -2191,6 +2314,7 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     prune_graph(graph, params.spur_length_px, params.junction_merge_px, params.min_loop_px)
     skeleton_length = graph.total_length
     choice = resolve_path(graph, params, prior)
+    other_strands = choice.info.pop("other_strands_rc", [])
     diag.update(choice.info)
     if choice.points is not None:
         skeleton_length = contour_length(choice.points) if len(choice.points) > 1 else 0.0
@@ -2248,11 +2372,165 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     if rinfo.get("doubled_run_px", 0.0) >= params.min_contact_px:
         diag["best_guess_rc"] = points
         return None, "self_contact", float(skeleton_length), diag
+    touching = end_touches_body(points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    if touching:
+        diag["end_touches_body"] = touching
+        diag["best_guess_rc"] = points
+        return None, "self_contact", float(skeleton_length), diag
+    if params.max_unexplained_ridge_px > 0 and mask_crop is not None:
+        unexplained, beside = unexplained_ridge(signal, points, other_strands, mask_crop, offset_rc,
+                                                noise_sigma, params)
+        diag["unexplained_ridge_px"] = round(unexplained, 1)
+        if unexplained > params.max_unexplained_ridge_px:
+            diag["best_guess_rc"] = points
+            return None, "self_contact" if beside else "ambiguous", float(skeleton_length), diag
     sigma_fit = rinfo.get("psf_sigma_px", float("nan"))
     if (not rinfo.get("snr", 0.0) >= params.min_snr) or (
             math.isfinite(sigma_fit) and sigma_fit > params.max_profile_sigma_px):
         status = "out_of_focus"
     return points, status, float(skeleton_length), diag
+
+
+def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
+    """How many ends of a centreline point into (or lie on) the filament's own body.
+
+    An end curling round onto its own body ('6', 'P', the end of a loop) has
+    its end fit read the body's light as its own continuation, so its length
+    cannot be measured. An end touches when its end point, or the ray
+    continuing it along its end tangent over the window the end fit reads
+    (``4 sigma + 5`` px, see :func:`fit_end`), comes within ``sigma + 1.5``
+    px of a part of the centreline more than ``4 (sigma + 1.5)`` px plus
+    the ray's length of arclength away (so not its own neighbourhood). The
+    arms of a hairpin lie beside each other, parallel: the ray runs along
+    the other arm, at the arm separation, and the end does not touch unless
+    the arms are closer than ``sigma + 1.5`` (0.29 um for a 1.3 px PSF at
+    0.103 um/px, under the 0.45 um the benchmarks hold).
+    """
+    pts = np.asarray(points, dtype=float)
+    if not math.isfinite(psf_sigma) or psf_sigma <= 0:
+        psf_sigma = 1.5
+    s = arclength(pts)
+    reach = psf_sigma + 1.5
+    ray_len = 4.0 * psf_sigma + 5.0
+    exclude = 4.0 * reach + ray_len
+    count = 0
+    for which in ("first", "last"):
+        seq, sq = (pts, s) if which == "last" else (pts[::-1], s[-1] - s[::-1])
+        far = seq[sq < sq[-1] - exclude]
+        if not len(far):
+            continue
+        back = min(3.0, 0.5 * sq[-1])
+        p_back = np.array([np.interp(sq[-1] - back, sq, seq[:, 0]), np.interp(sq[-1] - back, sq, seq[:, 1])])
+        t = seq[-1] - p_back
+        t /= max(math.hypot(t[0], t[1]), 1e-9)
+        ray = seq[-1] + np.arange(0.0, ray_len + 1e-9, 0.5)[:, None] * t
+        d = np.hypot(ray[:, None, 0] - far[None, :, 0], ray[:, None, 1] - far[None, :, 1])
+        if d.min() <= reach:
+            count += 1
+    return count
+
+
+def unexplained_ridge(signal: np.ndarray, points: np.ndarray, other_strands: list, mask_crop: np.ndarray,
+                      offset_rc, noise_sigma: float, params: CenterlineParams) -> tuple[float, bool]:
+    """Longest piece of ridge in an object that the traced centreline does not explain.
+
+    The object's line points (:func:`actintrack.ridge.ridge_points` on the
+    raw frame minus background, at the PSF scale, inside the object's mask
+    grown by one pixel) must each lie within ``ridge_explain_px`` of the
+    centreline, or within 2.5 px of a strand of the skeleton graph the path
+    leaves to something else (``other_strands``: another object crossing or
+    touching the filament, a side branch; the pruned spurs are not among
+    them),
+    or up to 3 px straight on beyond one of the centreline's ends. What is left is
+    light of a strand the trace does not claim: where the threshold mask
+    merged two strands into one band (a hook lying beside its own body, the
+    arms of a tight hairpin), the skeleton runs down the band and the
+    centreline follows one arm or the middle; the raw frame's ridges show
+    both arms.
+
+    A straight piece that crosses the filament's course at more than 50 deg
+    is something else lying across it and does not count.
+
+    Returns the pixel count of the largest 8-connected unexplained piece
+    (about its length in px) and whether it lies beside the centreline
+    (within 8 px: a strand of the filament itself, rather than something
+    else).
+    """
+    from scipy.spatial import cKDTree
+
+    from .ridge import RidgeParams, ridge_points
+
+    r0, c0 = (int(v) for v in offset_rc)
+    h, w = mask_crop.shape
+    ridges = ridge_points(signal, (r0, c0, r0 + h, c0 + w), noise_sigma,
+                          RidgeParams(sigma_px=params.ridge_sigma_px, high_snr=params.ridge_high_snr,
+                                      low_snr=params.ridge_low_snr))
+    if not len(ridges.rc):
+        return 0.0, False
+    grown = cv2.dilate(mask_crop.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    local = ridges.pixel_rc - (r0, c0)
+    in_object = grown[local[:, 0], local[:, 1]]
+    dense = _uniform(np.asarray(points, dtype=float), 0.25, min_points=2)
+    d_line, nearest = cKDTree(dense).query(ridges.rc)
+    tangents = np.gradient(dense, axis=0)
+    tangents /= np.maximum(np.hypot(tangents[:, 0], tangents[:, 1]), 1e-12)[:, None]
+    # near the centreline *and* running along it: a trace that zigzags
+    # between two unresolved arms passes near both arms' line points, but
+    # across them
+    along = np.abs(np.sum(tangents[nearest] * ridges.tangent, axis=1)) >= math.cos(math.radians(35.0))
+    explained = (d_line <= params.ridge_explain_px) & along
+    # just beyond the ends, straight on (the end fit may stop a pixel or
+    # two short of where the detector still sees a ridge)
+    for end, inner in ((dense[0], dense[min(8, len(dense) - 1)]), (dense[-1], dense[max(len(dense) - 9, 0)])):
+        out = end - inner
+        out /= max(math.hypot(out[0], out[1]), 1e-12)
+        rel = ridges.rc - end
+        ahead = rel @ out
+        lateral = np.abs(rel[:, 0] * out[1] - rel[:, 1] * out[0])
+        explained |= (ahead >= 0) & (ahead <= 3.0) & (lateral <= params.ridge_explain_px)
+    if other_strands:
+        other = np.vstack([np.asarray(e, dtype=float) for e in other_strands])
+        d_other, _ = cKDTree(other).query(ridges.rc)
+        explained |= d_other <= 2.5
+    left = in_object & ~explained
+    if not left.any():
+        return 0.0, False
+    canvas = np.zeros((h, w), np.uint8)
+    canvas[local[left, 0], local[left, 1]] = 1
+    # Line points of one ridge can skip a pixel (the sub-pixel maximum falls
+    # between two pixel centres): link across one-pixel gaps, then count the
+    # points themselves.
+    bridged = cv2.dilate(canvas, np.ones((3, 3), np.uint8))
+    n_lab, lab = cv2.connectedComponents(bridged, connectivity=8)
+    piece_of = lab[local[left, 0], local[left, 1]]
+    sizes = np.bincount(piece_of, minlength=n_lab)
+    left_rc, left_near, left_d = ridges.rc[left], nearest[left], d_line[left]
+    longest, beside = 0.0, False
+    for piece in np.argsort(sizes)[::-1]:
+        if piece == 0 or sizes[piece] <= longest:
+            break
+        members = piece_of == piece
+        if sizes[piece] >= 3:
+            # A straight piece (its points' second principal axis under 0.4
+            # of the first; a short bright rod's end adds a kink) crossing the filament's course at more than
+            # 50 deg is something else lying across it (debris, another
+            # filament whose skeleton was pruned to stubs), not a strand of
+            # this one: the filament's own strands (a hook, the other arm of
+            # a fold) run along its course. The course is the chord of the
+            # centreline over +-10 px around the piece, which a trace
+            # zigzagging between two unresolved arms still follows.
+            pts = left_rc[members]
+            centred = pts - pts.mean(axis=0)
+            _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+            i = int(np.median(left_near[members]))
+            chord = dense[min(i + 40, len(dense) - 1)] - dense[max(i - 40, 0)]
+            chord /= max(math.hypot(chord[0], chord[1]), 1e-12)
+            straight = sv[1] < 0.4 * sv[0]  # a curved piece (a fold's apex, sv ratio 0.6-0.7) is the filament's own
+            if straight and abs(float(vt[0] @ chord)) < math.cos(math.radians(50.0)):
+                continue
+        longest = float(sizes[piece])
+        beside = bool(np.median(left_d[members]) <= 8.0)
+    return longest, beside
 
 
 def _orient_like(points: np.ndarray, reference: np.ndarray) -> np.ndarray:

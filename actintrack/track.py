@@ -109,16 +109,32 @@ class TrackParams:
         Objects whose traced (or skeleton) length is below this (px) are
         debris and never tracked.
     length_history_frames : int
-        Number of most recent good frames whose contour lengths make the
-        track's robust length (their median).
+        Number of most recent frames traced ``ok`` by the centreline stage
+        (length-checked or not) whose contour lengths make the track's
+        robust length (their median) and its scatter.
     min_length_history : int
-        Good frames needed before the length check below is applied.
+        Such frames needed before the length check below is applied.
     length_tolerance : float
-        A detection the centreline stage calls ``ok`` whose contour length
-        differs from the track's robust length by more than this fraction
-        is marked ``length_mismatch`` instead: actin filaments do not change
-        length within a movie, so such a centreline took a wrong path or
-        missed part of the filament.
+        Floor of the length check (fraction). A detection the centreline
+        stage calls ``ok`` whose contour length differs from the track's
+        robust length by more than ``max(length_tolerance, length_sigmas *
+        scatter)`` (capped at ``max_length_tolerance``) is marked
+        ``length_mismatch`` instead: actin filaments do not change length
+        within a movie, so such a centreline took a wrong path or missed
+        part of the filament. ``scatter`` is the track's own relative
+        length scatter (1.4826 MAD / median of its good lengths). The
+        traced length of one filament scatters by well under 1 % between
+        frames (0.2-0.9 % on the rendered movies of
+        ``benchmarks/bench_process_accuracy.py`` at SNR 10 and 4, folds
+        included), so 4 sigma is 1-4 %; the 4 % floor keeps that rule from
+        refusing good frames of a track whose first frames happened to
+        agree closely, and sits below the 5 % at which a length counts as
+        wrong.
+    length_sigmas : float
+        How many of the track's own length scatters a length may be off.
+    max_length_tolerance : float
+        Cap on the tolerance (fraction), for tracks whose lengths scatter
+        a lot (their good frames disagree: something is wrong with them).
     """
 
     max_displacement_px: float = 20.0
@@ -130,8 +146,10 @@ class TrackParams:
     unmatched_cost: float = 1.5
     min_length_px: float = 8.0
     length_history_frames: int = 50
-    min_length_history: int = 3
-    length_tolerance: float = 0.2
+    min_length_history: int = 2
+    length_tolerance: float = 0.04
+    length_sigmas: float = 4.0
+    max_length_tolerance: float = 0.1
 
 
 @dataclass
@@ -194,10 +212,18 @@ class Track:
     com_path: list = field(default_factory=list)  # (frame, row, col) per detected frame
 
     def robust_length_px(self) -> float:
-        """Median contour length over the recent good frames (NaN if none)."""
+        """Median contour length over the recent frames traced ok (NaN if none)."""
         if not self.good_lengths:
             return float("nan")
         return float(np.median(np.fromiter(self.good_lengths, dtype=float)))
+
+    def length_scatter(self) -> float:
+        """Relative scatter of the recent good lengths (1.4826 MAD / median; NaN if none)."""
+        if not self.good_lengths:
+            return float("nan")
+        lengths = np.fromiter(self.good_lengths, dtype=float)
+        median = float(np.median(lengths))
+        return 1.482602218505602 * float(np.median(np.abs(lengths - median))) / median if median > 0 else float("nan")
 
     def typical_length_px(self) -> float:
         """Robust length, or the mean traced length when no frame was good."""
@@ -410,9 +436,16 @@ class Tracker:
                 status = "ambiguous"  # the stage said ok but gave no line: do not trust it
             else:
                 robust = track.robust_length_px()
-                if (len(track.good_lengths) >= p.min_length_history
-                        and abs(length - robust) > p.length_tolerance * robust):
-                    status = "length_mismatch"
+                if len(track.good_lengths) >= p.min_length_history:
+                    tolerance = min(max(p.length_tolerance, p.length_sigmas * track.length_scatter()),
+                                    p.max_length_tolerance)
+                    if abs(length - robust) > tolerance * robust:
+                        status = "length_mismatch"
+                # Every length the stage traced ok enters the history, the
+                # rejected ones too: its median and MAD ignore a minority of
+                # wrong lengths, and a track whose first frames were wrong
+                # (a fold the skeleton merged) comes right once most are right.
+                track.good_lengths.append(length)
         own = not shared or status == "ok"
         com = np.asarray(det.com_rc, dtype=float)
         if shared and status == "ok":
@@ -438,7 +471,6 @@ class Tracker:
             track.traced_count += 1
         if status == "ok":
             track.n_ok += 1
-            track.good_lengths.append(length)
             track.last_good_points_rc = points
             track.com_at_last_good_rc = com
         bbox = getattr(det, "bbox", None)

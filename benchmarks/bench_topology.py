@@ -192,12 +192,14 @@ def compare(frames: pd.DataFrame, centerlines: pd.DataFrame, truth) -> tuple[pd.
     return scored, pd.DataFrame(per_truth)
 
 
-def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path) -> dict:
+def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path, verbose: bool = False) -> dict:
     stem = "".join(ch if ch.isalnum() else "_" for ch in name)
     path = workdir / f"{stem}.tif"
     _, truth = render_movie(frames_um, params, path, frame_interval_s=0.1)
     result = process_movie(path, out=workdir / f"{stem}_out", quiet=True, overlay=False)
     scored, per_truth = compare(result.frames, result.centerlines, truth)
+    if verbose and scored["silent"].any():
+        print(f"{name}: silent errors\n{scored[scored['silent']].to_string()}")
     n_fil = int(per_truth["filament"].nunique())
     one_id = np.nan
     if n_fil > 1:
@@ -236,6 +238,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="8 frames per class")
     ap.add_argument("--only", default=None, help="run only classes whose name contains this text")
     ap.add_argument("--snr", type=float, default=SNR)
+    ap.add_argument("--verbose", action="store_true", help="print every silent error")
     args = ap.parse_args(argv)
     n = 8 if args.quick else args.frames
     started = time.perf_counter()
@@ -246,7 +249,7 @@ def main(argv=None) -> int:
         for name, frames_um in classes(n, image_center_um(params), rng).items():
             if args.only and args.only not in name:
                 continue
-            rows.append(run_class(name, frames_um, params, Path(tmp)))
+            rows.append(run_class(name, frames_um, params, Path(tmp), args.verbose))
     print(f"peak SNR {args.snr:g}, {n} frames per class")
     print_table(rows)
     print(f"({time.perf_counter() - started:.0f} s)")

@@ -203,15 +203,34 @@ def test_ok_without_a_centreline_is_not_trusted():
 
 def test_length_jump_is_marked_and_does_not_spoil_the_robust_length():
     # Five good frames of a 40 px rod, then an "ok" centreline of 25 px (a
-    # path that missed 37 % of the filament, beyond the 20 % tolerance),
-    # then 40 px again.
-    lengths = [40, 40, 40, 40, 40, 25, 40, 43]
+    # path that missed 37 % of the filament), then 40 px again, then 43 px:
+    # 7.5 % off, beyond the 4 % floor of a track whose lengths do not scatter
+    # at all (a fixed 20 % let it through before issue 13).
+    lengths = [40, 40, 40, 40, 40, 25, 40, 43, 41]
     frames = [[rod((50, 50), L)] for L in lengths]
     tracker, obs = run_tracker(frames)
-    assert [o.status for o in obs] == ["ok"] * 5 + ["length_mismatch", "ok", "ok"]
+    # 41 px is 2.5 % off: within the floor
+    assert [o.status for o in obs] == ["ok"] * 5 + ["length_mismatch", "ok", "length_mismatch", "ok"]
     track = next(iter(tracker.tracks.values()))
     expected = shape.contour_length(rod((50, 50), 40).points_rc)
     assert track.robust_length_px() == pytest.approx(expected)
+
+
+def test_length_tolerance_follows_the_tracks_own_scatter():
+    # A track whose good lengths scatter by about 2.2 % (1.4826 MAD / median:
+    # lengths 40 +- 0.6 px around 40) gets 4 sigma = 8.9 % of tolerance: a
+    # 7 % jump passes, a 9.5 % one does not; without the scatter the same
+    # 7 % jump is refused (the 4 % floor).
+    scattered = [40.0, 40.6, 39.4, 40.6, 39.4, 40.0, 40.6, 39.4]
+    _, obs = run_tracker([[rod((50, 50), L)] for L in scattered + [42.8, 43.8]])
+    assert [o.status for o in obs][-2:] == ["ok", "length_mismatch"]
+    _, obs = run_tracker([[rod((50, 50), L)] for L in [40.0] * 8 + [42.8]])
+    assert obs[-1].status == "length_mismatch"
+    # and the cap: a track scattering by 10 % still refuses a 12 % jump
+    wild = [40.0, 44.0, 36.0, 44.0, 36.0, 40.0]
+    params = TrackParams()
+    _, obs = run_tracker([[rod((50, 50), L)] for L in wild + [45.0]])
+    assert obs[-1].status == "length_mismatch" and params.max_length_tolerance < 0.12
 
 
 def union(a, b, status="ambiguous"):
