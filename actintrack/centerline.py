@@ -28,8 +28,12 @@ integer indices):
    crossing (tip to tip); a strand that stops at a junction on the
    filament's own path means the filament touches itself
    (``self_contact``). With a :class:`Prior`, every trail between tips
-   (edges used at most once) is scored instead by how well its length
-   matches the prior's and how close it runs to the prior's centreline.
+   (edges used at most once; the two ways round a loop are two trails) that
+   turns no corner at a junction and follows every confident pairing is
+   scored instead by how well its length matches the prior's and how close
+   it runs to the prior's centreline; the same rules then judge the chosen
+   trail (:func:`_judge_trail`), the prior's margin over the next trail
+   standing in for an ambiguous junction's pairing margin.
    Two strands lying side by side closer than the blur separates make one
    thick band with one skeleton line: where the mask is wider (distance
    transform) than a single strand of the local brightness can make it,
@@ -78,6 +82,16 @@ integer indices):
 6. **Resampling** at uniform arclength, ``spacing_px`` apart
    (:func:`actintrack.shape.resample` on a cubic interpolant).
 
+After the refinement the centreline must explain the object's light and
+be a filament's shape: every line point of the raw frame's ridges
+(:mod:`actintrack.ridge`, Steger's detector at 1 px) inside the object must
+lie on it, on a strand left to another object, or on something straight
+lying across it (:func:`unexplained_ridge`; else ``self_contact``: a hook
+or a fold's other arm the mask merged into one band), no end may point
+into the filament's own body (:func:`end_touches_body`; ``self_contact``),
+and no bend may be tighter than ``min_bend_radius_px`` (a corner of two
+filaments meeting: ``ambiguous``).
+
 Statuses (never an ``ok`` for a shape that is not trusted): ``too_small``
 (debris: short or compact objects), ``touches_border`` (the mask, or the
 window of an end fit, reaches the image edge: the length is not
@@ -106,7 +120,7 @@ from scipy.special import ndtr
 
 from .errors import ActintrackError
 from .segment import Segmentation, SegmentParams, as_float_image, segment_frame, subtract_images
-from .shape import arclength, contour_length, resample
+from .shape import arclength, contour_length, curvature, resample
 
 __all__ = [
     "CenterlineParams",
@@ -217,6 +231,23 @@ class CenterlineParams:
         ``benchmarks/bench_topology.py`` wrong trails (5-8 % short, along the
         other filament's arm) won by 0.06-0.08, after the prior had drifted
         with the merged object's centre of mass.
+    prior_end_contact_tolerance : float
+        With a prior, a trail ending on a junction of its own (the end lies
+        against the body) is accepted when its length is within this
+        fraction of the prior's and it runs where the prior ran; the end fit
+        then finds where the end is along its tangent (0.05: below the 5 %
+        at which a length counts as wrong; the track's length check, 4 % for
+        a steady track, then applies too).
+    min_bend_radius_px : float
+        A refined centreline bending anywhere more tightly than this radius
+        (px) is not one filament: ``ambiguous`` (two filaments meeting in a
+        "<" or a T, traced round the corner). Thermal bending of actin
+        (lp = 17 um) or microtubules never comes near it, and the tightest
+        flow-driven folds the benchmarks hold (0.225 um radius, 2.2 px at
+        0.103 um/px) stay above it; the refined trace of a fold of radius R
+        peaks at about 1.2/R (0.33/px for R = 3.9 px), that of a "<" of
+        20-40 deg at 0.7/px. 1.6 px is 0.165 um at 0.103 um/px; 0 turns the
+        check off.
     max_unexplained_ridge_px : float
         Ridge light the centreline does not explain (px of line points, see
         :func:`unexplained_ridge`) above this makes the object
@@ -273,6 +304,8 @@ class CenterlineParams:
     max_trails: int = 500
     min_prior_cost_margin: float = 0.1
     max_unexplained_ridge_px: float = 6.0
+    prior_end_contact_tolerance: float = 0.05
+    min_bend_radius_px: float = 1.6
     ridge_explain_px: float = 1.5
     ridge_sigma_px: float = 1.0
     ridge_high_snr: float = 6.0
@@ -952,9 +985,24 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
             # Two strands of similar length: which one is "the" filament is a
             # tracking question, but their crossing is resolved; note it.
             info["crossing_object_px"] = round(lengths[order[1]], 1)
+    explained_end = False
+    if prior is not None:
+        # The prior as the model of the shape: a trail that ends on its own
+        # junction (a '9', a 'P': the end lies against the body) is the
+        # filament when it has the prior's length (within
+        # ``prior_end_contact_tolerance``, the end allowance included) and
+        # runs where the prior ran (mean distance under 3 px): the prior
+        # says where the end is.
+        pts = main.points(graph)
+        length = _strand_length(graph, main) + end_allowance_px
+        rel = (length - prior.length_px) / prior.length_px
+        dist = _mean_distance(pts, np.asarray(prior.points_rc, dtype=float))
+        info["trail_vs_prior"] = (round(rel, 4), round(dist, 2))
+        explained_end = abs(rel) <= params.prior_end_contact_tolerance and dist <= 3.0
     return _judge_trail(graph, main, margins, params, info, prior_resolved=prior is not None and
                         info.get("prior_cost_margin") is not None
-                        and info["prior_cost_margin"] >= params.min_prior_cost_margin)
+                        and info["prior_cost_margin"] >= params.min_prior_cost_margin,
+                        end_explained=explained_end)
 
 
 def _trail_key(trail: _Strand) -> tuple:
@@ -1038,7 +1086,7 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
 
 
 def _judge_trail(graph: SkeletonGraph, main: _Strand, margins: dict, params: CenterlineParams, info: dict,
-                 prior_resolved: bool = False) -> PathChoice:
+                 prior_resolved: bool = False, end_explained: bool = False) -> PathChoice:
     """The rules a chosen trail must pass to be the filament, with or without a prior.
 
     - a closed trail is a loop (``self_contact``);
@@ -1047,8 +1095,8 @@ def _judge_trail(graph: SkeletonGraph, main: _Strand, margins: dict, params: Cen
       chose the trail by at least ``min_prior_cost_margin`` over the next
       candidate (the prior is the evidence that resolves it);
     - a trail ending on a junction touches itself there if it passes that
-      junction elsewhere (``self_contact``), else something unexplained
-      (``ambiguous``);
+      junction elsewhere (``self_contact``, unless the prior explains it:
+      ``end_explained``), else something unexplained (``ambiguous``);
     - every piece of skeleton left off the trail must reach a tip (another
       object crossing or touching the filament, a side branch); a piece
       between junctions or closed on itself is part of the filament that the
@@ -1080,7 +1128,10 @@ def _judge_trail(graph: SkeletonGraph, main: _Strand, margins: dict, params: Cen
         info["ends_at_junction"] = len(ends_at_junction)
         info["best_guess_rc"] = pts
         touches_self = any(n in main.nodes[1:-1] for n in ends_at_junction)
-        return PathChoice(None, "self_contact" if touches_self else "ambiguous", info)
+        if not (touches_self and end_explained):
+            return PathChoice(None, "self_contact" if touches_self else "ambiguous", info)
+        info["end_on_body_from_prior"] = True
+        info.pop("best_guess_rc")
     used = {k for k, _ in main.steps}
     main_nodes = set(main.nodes)
     for piece_edges, piece_nodes in _leftover_pieces(graph, used):
@@ -2364,7 +2415,12 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         z = _uniform(path, params.refine_spacing_px)
         z, _ = smooth_points(z, np.full(len(z), 0.35), method="sure")
         return _smooth_resample(z, params.spacing_px), "ok", float(skeleton_length), diag
-    points, rinfo = refine_centerline(signal, path, noise_sigma, params, exclude_rc=exclude)
+    # Where another object's strand runs within the PSF's reach of the path
+    # (the whole overlap of a shallow crossing, the foot of a T), the
+    # profiles hold its light too: those points get no weight, not only
+    # the ones next to the junction.
+    near_others = [p for strand in other_strands for p in np.asarray(strand, dtype=float)[::2]]
+    points, rinfo = refine_centerline(signal, path, noise_sigma, params, exclude_rc=exclude + near_others)
     diag.update(rinfo)
     if points is None:
         return None, "out_of_focus", float(skeleton_length), diag
@@ -2372,6 +2428,16 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     if rinfo.get("doubled_run_px", 0.0) >= params.min_contact_px:
         diag["best_guess_rc"] = points
         return None, "self_contact", float(skeleton_length), diag
+    if params.min_bend_radius_px > 0 and len(points) >= 5:
+        _, kappa = curvature(points)
+        tightest = float(np.nanmax(np.abs(kappa[1:-1])))
+        diag["max_curvature_per_px"] = round(tightest, 3)
+        if tightest * params.min_bend_radius_px > 1.0:
+            # a corner: two filaments meeting (a "<", a T traced round its
+            # corner), not one filament's fold
+            diag["corner"] = True
+            diag["best_guess_rc"] = points
+            return None, "ambiguous", float(skeleton_length), diag
     touching = end_touches_body(points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
     if touching:
         diag["end_touches_body"] = touching
@@ -2397,21 +2463,23 @@ def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
     An end curling round onto its own body ('6', 'P', the end of a loop) has
     its end fit read the body's light as its own continuation, so its length
     cannot be measured. An end touches when its end point, or the ray
-    continuing it along its end tangent over the window the end fit reads
-    (``4 sigma + 5`` px, see :func:`fit_end`), comes within ``sigma + 1.5``
-    px of a part of the centreline more than ``4 (sigma + 1.5)`` px plus
-    the ray's length of arclength away (so not its own neighbourhood). The
-    arms of a hairpin lie beside each other, parallel: the ray runs along
-    the other arm, at the arm separation, and the end does not touch unless
-    the arms are closer than ``sigma + 1.5`` (0.29 um for a 1.3 px PSF at
-    0.103 um/px, under the 0.45 um the benchmarks hold).
+    continuing it along its end tangent over ``3 sigma + 3`` px (the part of
+    the end fit's window, see :func:`fit_end`, where the fitted edge's own
+    light still is), comes within ``sigma + 1`` px of a part of the
+    centreline more than ``4 (sigma + 1)`` px plus the ray's length of
+    arclength away (so not its own neighbourhood). The arms of a hairpin
+    lie beside each other, parallel: the ray runs along the other arm, at
+    the arm separation, and the end does not touch unless the arms are
+    closer than ``sigma + 1`` (0.24 um for a 1.3 px PSF at 0.103 um/px,
+    under the 0.45 um the benchmarks hold). An end 1.5 um from the body,
+    pointing at it (a J of a beating microtubule), is left alone.
     """
     pts = np.asarray(points, dtype=float)
     if not math.isfinite(psf_sigma) or psf_sigma <= 0:
         psf_sigma = 1.5
     s = arclength(pts)
-    reach = psf_sigma + 1.5
-    ray_len = 4.0 * psf_sigma + 5.0
+    reach = psf_sigma + 1.0
+    ray_len = 3.0 * psf_sigma + 3.0
     exclude = 4.0 * reach + ray_len
     count = 0
     for which in ("first", "last"):

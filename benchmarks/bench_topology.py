@@ -215,6 +215,7 @@ def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path, v
             "dE_med": float(np.median(ok["dE"])) if len(ok) else np.nan,
             "score_med": float(np.median(ok["E_score"])) if len(ok) else np.nan,
             "n_ok_rows": len(ok), "n_silent": int(ok["silent"].sum()), "one_id": one_id,
+            "n_bad_length": int((ok["dL"] > 0.05).sum()),
             "other": ", ".join(f"{k} {v}" for k, v in other.most_common())}
 
 

@@ -406,20 +406,45 @@ def test_real_tirf_image_finds_dozens_of_filaments():
     assert sum(d.status == "touches_border" for d in dets) >= 3
 
 
-@pytest.mark.parametrize("name", ["mt_beating_knotresolver.tif", "mt_dynein_loops_knotresolver.tif",
-                                  "mt_wavy_noisy_knotresolver.tif", "mt_network_neubias.tif",
-                                  "single_filament_napari_filaments.tif"])
-def test_real_files_run(name):
+# The longest object of each real frame and the status it must get, each
+# checked by eye on an overlay of the traced centreline (issue 13):
+# beating frame 0: the other filament, lying across the top-left corner
+# (its S-shaped neighbour is ok); frame 18: the pinned microtubule, a clean J;
+# dynein frame 0: the long microtubule before it loops; frame 21: a '9', its
+# end running into its own body at a junction (the end cannot be measured);
+# wavy frame 0: a loop whose crossing the skeleton blurs (no prior to choose
+# the way round); frame 18: a clean wave; the NEUBIAS network: a long
+# microtubule crossing others; napari: one sinuous filament.
+REAL_EXPECTED = [
+    ("mt_beating_knotresolver.tif", 0, "touches_border"),
+    ("mt_beating_knotresolver.tif", 18, "ok"),
+    ("mt_dynein_loops_knotresolver.tif", 0, "ok"),
+    ("mt_dynein_loops_knotresolver.tif", 21, "self_contact"),
+    ("mt_wavy_noisy_knotresolver.tif", 0, "ambiguous"),
+    ("mt_wavy_noisy_knotresolver.tif", 18, "ok"),
+    ("mt_network_neubias.tif", 0, "ok"),
+    ("single_filament_napari_filaments.tif", 0, "ok"),
+]
+
+
+@pytest.mark.parametrize("name, index, expected", REAL_EXPECTED)
+def test_real_files_run(name, index, expected):
     path = REAL / name
     if not path.exists():
         pytest.skip(f"real data not found at {REAL}")
     import tifffile
 
     stack = tifffile.imread(path)
-    frames = [stack] if stack.ndim == 2 else [stack[0], stack[len(stack) // 2]]
-    for frame in frames:
-        dets = detect_filaments(frame)
-        assert any(d.status in ("ok", "touches_border", "self_contact", "ambiguous") for d in dets)
-        for d in dets:
-            if d.points_rc is not None:
-                assert np.all(np.isfinite(d.points_rc))
+    frame = stack if stack.ndim == 2 else stack[index]
+    dets = detect_filaments(frame)
+    longest = max(dets, key=lambda d: d.skeleton_length_px)
+    assert longest.status == expected
+    if expected == "ok":
+        # a traced length within 10 % of the skeleton path's plus the two
+        # end extensions (a few px each): not a trace that wandered off
+        assert abs(longest.length_px - longest.skeleton_length_px) < 0.1 * longest.skeleton_length_px + 8
+    else:
+        assert longest.status == "touches_border" or longest.points_rc is None
+    for d in dets:
+        if d.points_rc is not None:
+            assert np.all(np.isfinite(d.points_rc))
