@@ -102,15 +102,20 @@ def test_looping_and_wavy_microtubules_keep_their_length(results):
     # Looked at in the overlays: in about a quarter of the dynein frames and a
     # third of the wavy ones the filament crosses itself (loops, an "e"); such
     # frames may honestly be refused (self_contact / ambiguous), the others
-    # should be measured.
-    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.5), ("mt_wavy_noisy_knotresolver", 0.5)):
+    # should be measured. Dynein: since the topology rework (issue 13) frames 5-8 (an end
+    # running into a debris blob, the trail 7 % short) and 21-28 (a "9" whose best trail is
+    # 18-23 % short) are refused; they were `ok` with those wrong lengths before, which the
+    # 90 % quantile below let through. Seen in the overlays; 38 % of frames are `ok` now.
+    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.35), ("mt_wavy_noisy_knotresolver", 0.5)):
         result = get(results, stem)
         main = result.frames[result.frames["filament"] == 0]
         ok = main[main["status"] == "ok"]
         assert len(ok) >= min_ok * len(main), (stem, main["status"].value_counts().to_dict())
         length = ok["length_um"]
-        # 15 %, as above: a wrong path through a crossing changes L by more.
-        assert ((length - length.median()).abs() / length.median()).quantile(0.9) < 0.15, stem
+        # A wrong path through a crossing changes L by 7 % or more (the dynein frames above);
+        # the traced length of an inextensible filament scatters by about 1-2 % (CV 0.9-1.1 %
+        # measured), so every `ok` frame must lie within 5 % of the median.
+        assert ((length - length.median()).abs() / length.median()).max() < 0.05, stem
     wavy = get(results, "mt_wavy_noisy_knotresolver")
     assert wavy.paths["overlay"].exists() and wavy.paths["observables"].exists()
 
