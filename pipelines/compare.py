@@ -60,12 +60,12 @@ Agreement scores
 ----------------
 Four observables: ``omega``, ``chi`` (axis angle, differences wrapped to
 ``(-pi/2, pi/2]``; ensemble mean as the mean axis ``arg(sum exp(2 i chi))/2``),
-``E`` and ``L_ee/L``. ``E`` is compared as its excess over the series' own
-quiet baseline (the median E of its aligned, extended frames): the baseline of
-a simulation is the thermal energy of all its grid modes (about
-``(L/lp)/2`` per mode, so it grows with N), that of a movie the localisation
-noise of the centreline, and neither is a flow effect. Both baselines are
-reported.
+``E`` and ``L_ee/L``. ``E`` is compared as it is: the simulations' tables
+are on the movie's scale (their E and omega are those of the centreline
+low-passed to the optical resolution, :mod:`actintrack.resolution`, as
+``process`` would report them), so no per-series baseline is taken off. The
+quiet baseline of each series (the median E of its aligned, extended frames)
+is still reported in the alignment table.
 
 At each reference sample ``i`` covered by at least two members, ``d_i = x_i -
 m_i`` with ``m_i`` the members' mean there, and ``z_i = d_i / sqrt(v_i +
@@ -117,6 +117,7 @@ import pandas as pd
 
 from actintrack import tables
 from actintrack.errors import ActintrackError
+from actintrack.resolution import DEFAULT_RESOLUTION
 from actintrack.turns import TurnParams, classify_turns, find_turns
 
 __all__ = [
@@ -147,7 +148,7 @@ OBSERVABLES = ("omega", "chi_rad", "energy", "lee")
 OBSERVABLE_LABELS = {
     "omega": "omega",
     "chi_rad": "chi (rad)",
-    "energy": "E - E_quiet (B/L)",
+    "energy": "E (B/L)",
     "lee": "L_ee / L",
 }
 
@@ -880,11 +881,11 @@ def compare_series(reference: _Series, members: list, params: AgreementParams | 
 
     stacks = {}
     for name in OBSERVABLES:
-        cols = [_interp_member(m, name, aligned_ref + off, params, base)
-                for m, off, base in zip(members, member_offsets, member_baselines)]
+        # one scale for movie and simulations (no per-series baseline taken off E)
+        cols = [_interp_member(m, name, aligned_ref + off, params, 0.0)
+                for m, off in zip(members, member_offsets)]
         stacks[name] = np.column_stack(cols)
-    ref_values = {name: (reference.energy - ref_baseline if name == "energy" else reference.values(name))
-                  for name in OBSERVABLES}
+    ref_values = {name: reference.values(name) for name in OBSERVABLES}
 
     series = pd.DataFrame({"frame": reference.frame, reference.clock_name: reference.clock,
                            "aligned_strain": aligned_ref})
@@ -903,10 +904,10 @@ def compare_series(reference: _Series, members: list, params: AgreementParams | 
         series[f"{name}_z"] = z
 
     long_rows = []
-    for m, off, base in zip(members, member_offsets, member_baselines):
+    for m, off in zip(members, member_offsets):
         piece = pd.DataFrame({"member": m.label, "frame": m.frame, m.clock_name: m.clock,
                               "aligned_strain": m.clock - off, "omega": m.omega, "chi_rad": m.chi,
-                              "energy": m.energy - base, "lee": m.lee})
+                              "energy": m.energy, "lee": m.lee})
         long_rows.append(piece)
     members_df = pd.concat(long_rows, ignore_index=True)
 
@@ -1383,7 +1384,8 @@ def compare_movie(movie_path, *, shear_rate: float | None = None, width_um: floa
                               mobility=params.mobility, length_um=length)
         traj = simulate(sp)
         sims.append({"label": f"sim{k}", "seed": s, "params": sp,
-                     "frames": traj.frames_table(length_um=length, lp_um=params.lp_um, shear_rate=abs(rate)),
+                     "frames": traj.frames_table(length_um=length, lp_um=params.lp_um, shear_rate=abs(rate),
+                                                 resolution=DEFAULT_RESOLUTION),
                      "centerlines": traj.centerlines_table(length_um=length), "info": traj.info})
     seconds["simulate"] = time.perf_counter() - t0
 

@@ -362,7 +362,7 @@ class HtmlReport:
 
 # ---------------------------------------------------------------- comparison figures
 _OBS_ORDER = ("omega", "chi_rad", "energy", "lee")
-_OBS_AXIS = {"omega": r"$\omega$", "chi_rad": r"$\chi$ (rad)", "energy": r"$E - E_\mathrm{quiet}$ ($B/L$)",
+_OBS_AXIS = {"omega": r"$\omega$", "chi_rad": r"$\chi$ (rad)", "energy": r"$E$ ($B/L$)",
              "lee": r"$L_\mathrm{ee}/L$"}
 
 
@@ -668,7 +668,7 @@ def _alignment_section(section: Section, comparison):
                  "the strain where the axis crosses the gradient direction, folds without a flip (U, S) at "
                  "the minimum of L_ee/L. The reference uses its first complete event; each simulation its "
                  "event of the same kind that best covers the reference. Series without an event are "
-                 "aligned at their start. E is compared above each series' quiet baseline (listed).")
+                 "aligned at their start. E is compared as measured (simulations at the optical resolution).")
     section.table(comparison.alignment, caption="Alignment", formats={"reference_strain": "{:.3f}",
                                                                       "offset": "{:.3f}",
                                                                       "energy_baseline": "{:.3g}"})
@@ -858,8 +858,8 @@ def _common_sections(report: HtmlReport, comparison, out_dir: Path, stem: str, p
     fig = observables_figure(comparison)
     paths.update({f"observables_{k}": v for k, v in save_figure(fig, out_dir, f"{stem}_compare_observables", formats).items()})
     s.figure(paths["observables_png"], caption="Fig. 2 style: the reference as symbols; every simulation seed "
-             "as a thin line, their mean as a thick line and the seeds' spread (± 1 sd) as a band; E is shown "
-             "above each series' quiet baseline (see Alignment).")
+             "as a thin line, their mean as a thick line and the seeds' spread (± 1 sd) as a band; the simulations' E "
+             "is at the optical resolution, on the movie's scale.")
     s = report.section("Alignment", "alignment")
     _alignment_section(s, comparison)
     s = report.section("Turns and regimes", "turns")

@@ -72,7 +72,7 @@ __all__ = [
 
 #: Part of every task's key: bump it when the task's computation changes in a way that
 #: invalidates stored results (a re-run then recomputes everything).
-SWEEP_TASK_VERSION = 1
+SWEEP_TASK_VERSION = 2  # 2: frames and turns at the optical resolution (actintrack.resolution)
 
 #: Columns that precede the turn columns in ``sweep_runs.csv``.
 RUN_COLUMNS = ["task", "run_status", "error", "source", "mubar_over_c", "lp_over_l", "replicate", "seed",
@@ -384,6 +384,7 @@ def simulate_point(context: TaskContext) -> dict:
     """
     from simulation import SimulationParams, simulate
 
+    from actintrack.resolution import DEFAULT_RESOLUTION
     from actintrack.tables import write_meta, write_table
     from actintrack.turns import classify_turns
 
@@ -398,7 +399,8 @@ def simulate_point(context: TaskContext) -> dict:
     t0 = time.perf_counter()
     trajectory = simulate(sim_params)
     simulate_s = time.perf_counter() - t0
-    frames = trajectory.frames_table()
+    # E and omega as a movie of the filament would show them (one scale with the experiments)
+    frames = trajectory.frames_table(resolution=DEFAULT_RESOLUTION)
     centerlines = trajectory.centerlines_table()
     t1 = time.perf_counter()
     turns = classify_turns(frames, centerlines)
@@ -412,7 +414,8 @@ def simulate_point(context: TaskContext) -> dict:
     write_meta(context.workdir / f"{stem}_meta.json", {
         "kind": "simulation", "stem": stem, "sweep_point": params["point"],
         "simulation": sim_params.to_dict() if hasattr(sim_params, "to_dict") else dataclasses.asdict(sim_params),
-        "turns": turn_params_dict() if turn_params_dict else None})
+        "turns": turn_params_dict() if turn_params_dict else None,
+        "observed_resolution": DEFAULT_RESOLUTION.to_dict()})
     complete = turns[turns["complete"].astype(bool)] if "complete" in turns else turns
     counts = complete["regime"].value_counts().to_dict() if len(complete) else {}
     return {

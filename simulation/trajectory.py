@@ -21,6 +21,10 @@ from .params import SimulationParams
 
 __all__ = ["Trajectory"]
 
+#: Observables replaced by their value at the optical resolution, and the columns that keep the raw value.
+_RAW_COLUMNS = {"energy": "energy_raw", "energy_kT": "energy_kT_raw", "omega": "omega_raw",
+                "chi_rad": "chi_raw_rad", "end_to_end_um": "end_to_end_raw_um"}
+
 
 @dataclass
 class Trajectory:
@@ -60,8 +64,18 @@ class Trajectory:
         return self.centerlines * length
 
     def frames_table(self, length_um: float | None = None, lp_um: float | None = None,
-                     shear_rate: float | None = None):
+                     shear_rate: float | None = None, resolution=None):
         """Frames table (``actintrack.tables.FRAMES_COLUMNS``), observables from ``actintrack.shape``.
+
+        By default the observables are those of the model's own shape (every
+        bending mode of its chain). With ``resolution`` they are what
+        ``process`` would report for the filament filmed
+        (:func:`actintrack.resolution.resolved_observables`): ``energy``,
+        ``energy_kT``, ``omega``, ``chi_rad`` and ``end_to_end_um`` of the
+        centreline low-passed to the optical resolution, on the experiment's
+        scale, and the model's values kept in ``energy_raw``,
+        ``energy_kT_raw``, ``omega_raw``, ``chi_raw_rad`` and
+        ``end_to_end_raw_um`` after the standard columns.
 
         Parameters
         ----------
@@ -72,6 +86,9 @@ class Trajectory:
             when the run has noise, else ``energy_kT`` is NaN.
         shear_rate : float, optional
             Shear rate in 1/s; if given, ``time_s = strain / shear_rate``, else NaN.
+        resolution : actintrack.resolution.OpticalResolution, optional
+            The microscope to see the filament with (in um, so ``length_um``
+            matters); None: the raw observables only.
         """
         length = self.params.length_um if length_um is None else float(length_um)
         if lp_um is None and math.isfinite(self.params.lp_over_L):
@@ -84,6 +101,14 @@ class Trajectory:
         rows = [frame_row(k, 0, self.centerlines[k] * length, time_s=float(time_s[k]),
                           strain=float(strain[k]), lp_um=lp_um)
                 for k in range(self.n_frames)]
+        if resolution is not None:
+            from actintrack.resolution import resolved_observables
+
+            for k, row in enumerate(rows):
+                seen = resolved_observables(self.centerlines[k] * length, resolution, lp_um=lp_um)
+                for name, raw_name in _RAW_COLUMNS.items():
+                    row[raw_name] = row[name]
+                    row[name] = seen[name]
         return frames_table(rows)
 
     def centerlines_table(self, length_um: float | None = None):
@@ -105,8 +130,12 @@ class Trajectory:
             },
         }
 
-    def write(self, out_dir, stem: str = "simulation", parquet: bool = False) -> dict:
+    def write(self, out_dir, stem: str = "simulation", parquet: bool = False, resolution=None) -> dict:
         """Write ``<stem>_frames``, ``<stem>_centerlines``, ``<stem>_turns`` and ``<stem>_meta.json``.
+
+        ``resolution`` (an ``actintrack.resolution.OpticalResolution``) puts
+        the frames table, and the turns classified from it, on the scale of a
+        movie (see :meth:`frames_table`); meta.json records it.
 
         The turns table (regimes and order parameters, ``actintrack.turns``)
         is written for runs with a flow; a run without flow has no turns and
@@ -115,13 +144,14 @@ class Trajectory:
         from actintrack import turns as _turns
 
         out = Path(out_dir)
-        frames_df = self.frames_table()
+        frames_df = self.frames_table(resolution=resolution)
         lines_df = self.centerlines_table()
         paths = {
             "frames": write_table(frames_df, out / f"{stem}_frames.csv", parquet=parquet),
             "centerlines": write_table(lines_df, out / f"{stem}_centerlines.csv", parquet=parquet),
         }
         meta = self.meta()
+        meta["observed_resolution"] = resolution.to_dict() if resolution is not None else None
         if self.params.mubar > 0:
             paths["turns"] = _turns.write_turns(frames_df, lines_df, out, stem, parquet=parquet)
             meta["turns"] = _turns.turn_params_dict()
