@@ -85,16 +85,7 @@ def _scatter_turns(ax, turns: pd.DataFrame, x: str, y: str, size: float = 36.0) 
     return drawn
 
 
-def _threshold_lines(ax, thresholds: dict, annotate: bool) -> None:
-    for key, name in (("c_buckling", r"$\bar\mu_c^{(1)}/c$"), ("u_turn", r"$\bar\mu_c^{(2)}/c$")):
-        value = thresholds[key]
-        ax.axvline(value, gid=f"threshold_{key}", zorder=1, **_LINE_STYLE)
-        if annotate:
-            ax.text(value, 1.01, f"{name} = {value:.0f}", transform=ax.get_xaxis_transform(),
-                    ha="center", va="bottom", fontsize=8)
-
-
-def _legend_handles(drawn: dict, sources: set) -> list:
+def _legend_handles(drawn: dict, sources: set, extra=()) -> list:
     handles = [Line2D([], [], linestyle="none", marker=REGIME_STYLES[r]["marker"], color=REGIME_STYLES[r]["color"],
                       markerfacecolor=REGIME_STYLES[r]["color"], label=REGIME_STYLES[r]["label"]) for r in drawn]
     if "experiment" in sources:
@@ -103,12 +94,79 @@ def _legend_handles(drawn: dict, sources: set) -> list:
         handles.append(Line2D([], [], linestyle="none", marker="o", color="black", markerfacecolor="none",
                               label="simulations (open)"))
     handles.append(Line2D([], [], label="theory thresholds", **_LINE_STYLE))
+    handles.extend(extra)
     return handles
 
 
+def _regime_counts(rows: pd.DataFrame) -> dict:
+    counts = rows["regime"].astype(str).value_counts()
+    return {regime: int(counts.get(regime, 0)) for regime in REGIME_STYLES}
+
+
+def _pie(ax, x: float, y: float, counts: dict, radius_pt: float) -> None:
+    """A pie of regime shares of ``radius_pt`` points centred on the data point (x, y).
+
+    Drawn as patches in a transform that places inches at the data point, so
+    the pie stays round on log axes and at any figure size.
+    """
+    from matplotlib.patches import Wedge
+    from matplotlib.transforms import Affine2D, ScaledTranslation
+
+    total = sum(counts.values())
+    if not total:
+        return
+    transform = (Affine2D().scale(radius_pt / 72.0) + ax.figure.dpi_scale_trans
+                 + ScaledTranslation(x, y, ax.transData))
+    start = 90.0
+    for regime, n in counts.items():
+        if not n:
+            continue
+        sweep = 360.0 * n / total
+        wedge = Wedge((0.0, 0.0), 1.0, start, start + sweep, facecolor=REGIME_STYLES[regime]["color"],
+                      edgecolor="white", linewidth=0.4, transform=transform, zorder=2,
+                      gid=f"share_{regime}")
+        ax.add_artist(wedge)
+        start += sweep
+
+
+def _draw_thresholds(ax, thresholds: dict, nonlocal_c: float | None, c: float | None) -> str:
+    """Dashed lines at the local-drag thresholds and a dotted one at the non-local simulator's C threshold.
+
+    Each line gets a short tag above the axes (staggered, so that close lines
+    stay readable); the full labels are returned, for a note beside the chart.
+    """
+    c_text = "large c" if c is None else f"c = {c:.3g}"
+    tags = [("c_buckling", "C", thresholds["c_buckling"]), ("u_turn", "U", thresholds["u_turn"])]
+    for key, _, value in tags:
+        ax.axvline(value, gid=f"threshold_{key}", zorder=1, **_LINE_STYLE)
+    lines = [f"C buckling, local drag ({c_text}): {thresholds['c_buckling']:.0f}",
+             f"U turn, J-shape model ({c_text}): {thresholds['u_turn']:.0f}"]
+    if nonlocal_c is not None:
+        ax.axvline(nonlocal_c, gid="threshold_c_buckling_nonlocal", zorder=1, color="0.35", linestyle=":",
+                   linewidth=1.2)
+        tags.append(("c_buckling_nonlocal", "C (non-local)", nonlocal_c))
+        lines.append(f"C buckling, non-local simulator\n  (its linearisation): {nonlocal_c:.0f}")
+    # staggered heights for tags whose lines are closer than a factor 1.6
+    tags.sort(key=lambda t: t[2])
+    level, previous = 0, None
+    for _, tag, value in tags:
+        level = level + 1 if previous is not None and value / previous < 1.6 else 0
+        ax.text(value, 1.01 + 0.05 * level, f"{tag} {value:.0f}", transform=ax.get_xaxis_transform(),
+                ha="center", va="bottom", fontsize=7, color="0.35" if "non-local" in tag else "black")
+        previous = value
+    return "thresholds (mubar/c):\n" + "\n".join(lines)
+
+
 def phase_chart(ax=None, turns: pd.DataFrame | None = None, c: float | None = None,
-                xlim=(30.0, 3e5), ylim=None, yscale: str = "linear", legend: bool = True):
+                xlim=(30.0, 3e5), ylim=None, yscale: str = "linear", legend: bool = True,
+                nonlocal_c_threshold: float | None = None, pie_radius_pt: float = 9.0):
     """The (mubar/c, lp/L) phase chart with the theoretical thresholds (Fig. 4 of the paper).
+
+    Simulations are drawn per grid point (mubar/c, lp/L): a small pie of the
+    shares of the regimes among its turns, inside an open circle, with the
+    number of turns below it (near the thresholds, where noise makes regimes
+    coexist, the shares are the result). Experiments are drawn per turn as
+    filled markers on top of them.
 
     Parameters
     ----------
@@ -117,63 +175,131 @@ def phase_chart(ax=None, turns: pd.DataFrame | None = None, c: float | None = No
     turns : DataFrame, optional
         Classified turns with columns ``mubar_over_c``, ``lp_over_l``, ``regime``
         (tumble, C, U, S, unclassified) and optionally ``source`` (``experiment``:
-        filled markers, the default; ``simulation``: open markers).
+        filled markers, the default; ``simulation``: pies in open circles).
     c : float, optional
-        Slenderness for the theory lines; ``None``: their large-c limits.
+        Slenderness for the theory lines (local drag, as in the paper); ``None``: their large-c limits.
     xlim, ylim : tuple, optional
         Axis limits (x is logarithmic in mubar/c).
     yscale : {"linear", "log"}
         Scale of the lp/L axis.
     legend : bool
-        Draw a legend: one entry per regime present, the two marker fillings, the theory lines.
+        Draw a legend: one entry per regime present, the two sources, the theory lines.
+    nonlocal_c_threshold : float, optional
+        The C-buckling threshold (mubar/c) of the non-local simulator, from its
+        linearisation (:func:`simulation.linearised.buckling_threshold`): a
+        dotted line, labelled.
+    pie_radius_pt : float
+        Radius of a grid point's pie, in points.
 
     Returns
     -------
     matplotlib.figure.Figure
         The figure that holds ``ax``. The threshold lines carry the gids
-        ``threshold_c_buckling`` and ``threshold_u_turn``.
+        ``threshold_c_buckling``, ``threshold_u_turn`` (and
+        ``threshold_c_buckling_nonlocal``); the pies' wedges ``share_<regime>``.
     """
     if ax is None:
-        fig = Figure(figsize=(6.5, 4.0), layout="constrained")
+        fig = Figure(figsize=(7.0, 4.2), layout="constrained")
         ax = fig.add_subplot()
     thresholds = theory_thresholds(c)
     ax.set_xscale("log")
     ax.set_yscale(yscale)
-    drawn, sources = {}, set()
-    if turns is not None and len(turns):
-        turns = _check_columns(turns, ("mubar_over_c", "lp_over_l", "regime"), "phase chart")
-        drawn = _scatter_turns(ax, turns, "mubar_over_c", "lp_over_l")
-        sources = set(turns["source"].astype(str))
-    _threshold_lines(ax, thresholds, annotate=True)
     ax.set_xlim(*xlim)
     if ylim is not None:
         ax.set_ylim(*ylim)
+    drawn, sources = {}, set()
+    if turns is not None and len(turns):
+        turns = _check_columns(turns, ("mubar_over_c", "lp_over_l", "regime"), "phase chart")
+        sources = set(turns["source"].astype(str))
+        sims = turns[turns["source"].astype(str) == "simulation"]
+        x = pd.to_numeric(sims["mubar_over_c"], errors="coerce")
+        y = pd.to_numeric(sims["lp_over_l"], errors="coerce")
+        sims = sims[np.isfinite(x) & np.isfinite(y)]
+        centres = []
+        for (px, py), rows in sims.groupby(["mubar_over_c", "lp_over_l"], sort=True):
+            counts = _regime_counts(rows)
+            _pie(ax, float(px), float(py), counts, pie_radius_pt)
+            centres.append((float(px), float(py)))
+            ax.annotate(f"{len(rows)}", (float(px), float(py)), xytext=(0, -pie_radius_pt - 1.0),
+                        textcoords="offset points", ha="center", va="top", fontsize=6, color="0.25")
+            for regime, n in counts.items():
+                if n:
+                    drawn[regime] = True
+        if centres:
+            xy = np.array(centres)
+            ax.scatter(xy[:, 0], xy[:, 1], s=(2 * pie_radius_pt + 1.5) ** 2, marker="o", facecolors="none",
+                       edgecolors="0.2", linewidths=0.8, label="_grid points (simulation)", zorder=3)
+        experiments = turns[turns["source"].astype(str) == "experiment"]
+        drawn.update(_scatter_turns(ax, experiments, "mubar_over_c", "lp_over_l", size=30.0))
+        drawn = {r: True for r in REGIME_STYLES if r in drawn}
+    note = _draw_thresholds(ax, thresholds, nonlocal_c_threshold, c)
     ax.set_xlabel(r"$\bar\mu / c$")
     ax.set_ylabel(r"$\ell_p / L$")
+    if yscale == "log":
+        # plain numbers at the lp/L values drawn (log axes otherwise read 6x10^0)
+        from matplotlib.ticker import FuncFormatter, NullFormatter
+
+        if turns is not None and len(turns):
+            values = np.unique(pd.to_numeric(turns["lp_over_l"], errors="coerce").dropna().to_numpy(float))
+            values = values[values > 0]
+            if 0 < values.size <= 8:
+                ax.set_yticks(values)
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
     if legend:
-        ax.legend(handles=_legend_handles(drawn, sources), fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                  frameon=False)
+        extra = []
+        if "simulation" in sources:
+            note += "\n\nsimulations: a pie per grid point\n(regime shares of its turns;\nnumber below: its turns)"
+        ax.text(1.02, 0.0, note, transform=ax.transAxes, fontsize=7, va="bottom", ha="left")
+        if nonlocal_c_threshold is not None:
+            extra.append(Line2D([], [], color="0.35", linestyle=":", linewidth=1.2,
+                                label="C threshold, non-local"))
+        ax.legend(handles=_legend_handles(drawn, sources, extra), fontsize=7, loc="upper left",
+                  bbox_to_anchor=(1.01, 1.0), frameon=False)
     return ax.figure
 
 
-def order_parameter_figure(turns: pd.DataFrame, c: float | None = None, xlim=None):
-    """Order parameters of each turn against mubar/c (Fig. 3 of the paper).
+#: Columns of the order-parameter figure's panels: (column, axis label, scale).
+_ORDER_PANELS = (("max_energy", r"max $E$ ($B/L$; plateau mean for U, S)", "log"),
+                 ("min_omega", r"min $\omega$", "linear"),
+                 ("delta_chi_rad", r"$\Delta\chi$ (rad)", "linear"))
+
+
+def _dodge(values, index: int, count: int, step: float = 0.035):
+    """Multiplicative x offsets (log axis) that set ``count`` groups side by side."""
+    return np.asarray(values, dtype=float) * 10 ** (step * (index - (count - 1) / 2))
+
+
+def order_parameter_figure(turns: pd.DataFrame, c: float | None = None, xlim=None,
+                           thermal: pd.DataFrame | None = None, nonlocal_c_threshold: float | None = None):
+    """Order parameters against mubar/c (Fig. 3 of the paper).
 
     Three stacked panels sharing the log mubar/c axis: ``max_energy`` (max E in
     units of B/L, the plateau mean for U turns; log scale), ``min_omega`` and
     ``delta_chi_rad`` (with a dotted line at pi, the value of tumbles and C
-    buckles).  Markers as in :func:`phase_chart`; the theory thresholds are
-    dashed vertical lines (gids ``threshold_c_buckling``, ``threshold_u_turn``).
+    buckles). Simulations are summarised per grid point and regime: the
+    median (open marker) and the interquartile range (bar) of the turns of
+    that regime at that (mubar/c, lp/L); the lp/L values of one mubar/c are
+    set side by side (increasing lp/L from left to right). Experiments are
+    drawn per turn as filled markers. The theory thresholds are dashed
+    vertical lines (gids ``threshold_c_buckling``, ``threshold_u_turn``).
 
     Parameters
     ----------
     turns : DataFrame
         Columns ``mubar_over_c``, ``max_energy``, ``min_omega``, ``delta_chi_rad``,
-        ``regime`` and optionally ``source``.
+        ``regime`` and optionally ``source`` and ``lp_over_l``.
     c : float, optional
         Slenderness for the theory lines (``None``: large-c limits).
     xlim : tuple, optional
         Limits of mubar/c.
+    thermal : DataFrame, optional
+        The thermal level at the optical resolution per lp/L
+        (:func:`actintrack.resolution.thermal_levels` rows: ``lp_over_l``,
+        ``max_energy_per_turn``, ``min_omega_per_turn``): grey horizontal lines
+        in the E and omega panels (gid ``thermal_energy`` / ``thermal_omega``), labelled by lp/L.
+    nonlocal_c_threshold : float, optional
+        The non-local simulator's linearised C threshold (dotted line).
 
     Returns
     -------
@@ -182,25 +308,82 @@ def order_parameter_figure(turns: pd.DataFrame, c: float | None = None, xlim=Non
     turns = _check_columns(turns, ("mubar_over_c", "max_energy", "min_omega", "delta_chi_rad", "regime"),
                            "order-parameter figure")
     thresholds = theory_thresholds(c)
-    fig = Figure(figsize=(5.0, 7.0), layout="constrained")
+    fig = Figure(figsize=(8.0, 7.5), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
-    panels = (("max_energy", r"max $E$ ($B/L$)", "log"), ("min_omega", r"min $\omega$", "linear"),
-              ("delta_chi_rad", r"$\Delta\chi$ (rad)", "linear"))
+    sims = turns[turns["source"].astype(str) == "simulation"].copy()
+    experiments = turns[turns["source"].astype(str) == "experiment"]
+    if "lp_over_l" not in sims:
+        sims["lp_over_l"] = np.nan
+    lp_values = sorted(v for v in pd.to_numeric(sims["lp_over_l"], errors="coerce").unique() if np.isfinite(v))
     drawn = {}
-    for index, (ax, (column, label, scale)) in enumerate(zip(axes, panels)):
+    for index, (ax, (column, label, scale)) in enumerate(zip(axes, _ORDER_PANELS)):
         ax.set_xscale("log")
         ax.set_yscale(scale)
-        drawn.update(_scatter_turns(ax, turns, "mubar_over_c", column))
-        _threshold_lines(ax, thresholds, annotate=index == 0)
+        for regime, style in REGIME_STYLES.items():
+            if regime == "unclassified":  # not a regime: the phase chart shows how many there are
+                continue
+            sub = sims[sims["regime"].astype(str) == regime]
+            if sub.empty:
+                continue
+            values = pd.to_numeric(sub[column], errors="coerce")
+            groups = pd.DataFrame({"x": pd.to_numeric(sub["mubar_over_c"], errors="coerce"),
+                                   "lp": pd.to_numeric(sub["lp_over_l"], errors="coerce").fillna(-1.0),
+                                   "v": values}).dropna(subset=["x", "v"])
+            if scale == "log":
+                groups = groups[groups["v"] > 0]
+            if groups.empty:
+                continue
+            stats = groups.groupby(["x", "lp"])["v"].quantile([0.25, 0.5, 0.75]).unstack().reset_index()
+            order = {lp: i for i, lp in enumerate(lp_values)}
+            xs = np.array([_dodge([x], order.get(lp, 0), max(len(lp_values), 1))[0]
+                           for x, lp in zip(stats["x"], stats["lp"])])
+            ax.vlines(xs, stats[0.25], stats[0.75], colors=style["color"], linewidth=1.2, zorder=2)
+            ax.scatter(xs, stats[0.5], s=30, marker=style["marker"], facecolors="none",
+                       edgecolors=style["color"], linewidths=1.2, label=f"_{regime} (simulation)", zorder=3)
+            drawn[regime] = True
+        drawn.update(_scatter_turns(ax, experiments, "mubar_over_c", column, size=30.0))
+        for key, value in thresholds.items():
+            ax.axvline(value, gid=f"threshold_{key}", zorder=1, **_LINE_STYLE)
+        if nonlocal_c_threshold is not None:
+            ax.axvline(nonlocal_c_threshold, gid="threshold_c_buckling_nonlocal", zorder=1, color="0.35",
+                       linestyle=":", linewidth=1.2)
         ax.set_ylabel(label)
+    if thermal is not None and len(thermal):
+        for _, row in thermal.sort_values("lp_over_l").iterrows():
+            for ax, key, gid in ((axes[0], "max_energy_per_turn", "thermal_energy"),
+                                 (axes[1], "min_omega_per_turn", "thermal_omega")):
+                ax.axhline(row[key], color="0.6", linestyle="-.", linewidth=0.9, gid=gid, zorder=1)
+                ax.text(0.005, row[key], f"thermal, lp/L = {row['lp_over_l']:g}", transform=ax.get_yaxis_transform(),
+                        fontsize=6, color="0.4", va="bottom", ha="left")
+    for key, value in thresholds.items():
+        name = "C" if key == "c_buckling" else "U"
+        axes[0].text(value, 1.01, f"{name} {value:.0f}", transform=axes[0].get_xaxis_transform(),
+                     ha="left" if key == "c_buckling" else "center", va="bottom", fontsize=7)
+    if nonlocal_c_threshold is not None:
+        axes[0].text(nonlocal_c_threshold, 1.01, f"C (non-local) {nonlocal_c_threshold:.0f}",
+                     transform=axes[0].get_xaxis_transform(), ha="right", va="bottom", fontsize=7, color="0.35")
+    from matplotlib.ticker import FuncFormatter
+
+    axes[0].yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # 30, not 3x10^1
+    axes[0].yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if str(f"{v:g}")[0] in "25" else ""))
     axes[2].axhline(np.pi, color="grey", linestyle=":", linewidth=1.0, gid="delta_chi_pi")
     axes[2].set_ylim(-0.1, 3.6)
     axes[1].set_ylim(-0.05, 1.05)
     axes[2].set_xlabel(r"$\bar\mu / c$")
     if xlim is not None:
         axes[2].set_xlim(*xlim)
-    axes[0].legend(handles=_legend_handles(drawn, set(turns["source"].astype(str))), fontsize=7,
-                   loc="upper left", frameon=False)
+    drawn = {r: True for r in REGIME_STYLES if r in drawn}
+    extra = []
+    if len(sims):
+        extra.append(Line2D([], [], color="0.3", marker="o", markerfacecolor="none", linewidth=1.2,
+                            label="simulations: median and IQR\nper grid point and regime"
+                                  + (f"\n(lp/L = {', '.join(f'{v:g}' for v in lp_values)}, left to right)"
+                                     if len(lp_values) > 1 else "")))
+    if thermal is not None and len(thermal):
+        extra.append(Line2D([], [], color="0.6", linestyle="-.", linewidth=0.9,
+                            label="thermal max E / min omega\nof a turn at the optical resolution"))
+    axes[0].legend(handles=_legend_handles(drawn, set(turns["source"].astype(str)), extra), fontsize=7,
+                   loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     return fig
 
 

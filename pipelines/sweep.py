@@ -25,8 +25,17 @@ same configuration skips every finished run. Then the sweep writes
 - ``sweep_uturn_fraction.csv`` and ``sweep_uturn_fraction.png``: the fraction of
   U turns among the buckled turns (C or U) against mubar/c, with its 95 %
   Wilson interval and the J-shape threshold (SI Fig. S6);
-- ``sweep_phase_chart.png`` and ``sweep_order_parameters.png`` (Figs. 4 and 3,
-  simulations as open symbols, with the theory lines) from :mod:`actintrack.plots`;
+- ``sweep_phase_chart.png`` (Fig. 4: a pie of regime shares and the number of
+  turns per grid point, the local-drag thresholds at the sweep's c and the
+  non-local simulator's linearised C threshold) and ``sweep_order_parameters.png``
+  (Fig. 3: per point and regime the median and IQR of max E, min omega and
+  delta chi, with the thermal level at the optical resolution) from
+  :mod:`actintrack.plots`; ``sweep_thermal.csv``: that thermal level per lp/L;
+
+E and omega of the runs are on the experiment's scale: the frames tables are
+those of the centreline low-passed to the optical resolution of the image
+stage (:mod:`actintrack.resolution`; raw values in ``energy_raw``,
+``omega_raw``), so sweep, campaign and compare share one scale.
 - ``sweep_meta.json``: the configuration, the thresholds of the theory, the run report.
 
 Parameters of a point: ``mubar = (mubar/c) * c``, where ``c`` is given
@@ -550,7 +559,9 @@ def point_summary(runs: pd.DataFrame) -> pd.DataFrame:
     """Per point (mubar/c, lp/L): runs, failures, turns of each regime and the dominant regime.
 
     Counts are over complete turns; ``dominant_regime`` is the most frequent of
-    tumble, C, U, S (NaN when no turn was classified).
+    tumble, C, U, S (NaN when no turn was classified). ``<measure>_median``,
+    ``_q25`` and ``_q75`` (max_energy, min_omega, delta_chi_rad) are over all
+    complete turns of the point, on the optical-resolution scale of the frames.
     """
     import pandas as pd
 
@@ -575,6 +586,8 @@ def point_summary(runs: pd.DataFrame) -> pd.DataFrame:
         for measure in ("max_energy", "min_omega", "delta_chi_rad"):
             values = pd.to_numeric(sub[measure], errors="coerce") if measure in sub else pd.Series(dtype=float)
             row[f"{measure}_median"] = float(values.median()) if values.notna().any() else float("nan")
+            row[f"{measure}_q25"] = float(values.quantile(0.25)) if values.notna().any() else float("nan")
+            row[f"{measure}_q75"] = float(values.quantile(0.75)) if values.notna().any() else float("nan")
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -655,7 +668,10 @@ def uturn_fraction_figure(runs_or_table: pd.DataFrame, c: float | None = None, a
         g = group[ok]
         yerr = np.clip(np.vstack([g["uturn_fraction"] - g["uturn_fraction_low"],
                                   g["uturn_fraction_high"] - g["uturn_fraction"]]), 0.0, None)
-        ax.errorbar(g["mubar_over_c"], g["uturn_fraction"], yerr=yerr, marker=markers[i % len(markers)],
+        # lp/L values side by side at each mubar/c (a few % apart on the log axis), so intervals do not overlap
+        n_lp = table["lp_over_l"].nunique()
+        x = g["mubar_over_c"] * 10 ** (0.03 * (i - (n_lp - 1) / 2))
+        ax.errorbar(x, g["uturn_fraction"], yerr=yerr, marker=markers[i % len(markers)],
                     mfc="none", capsize=2, lw=1, label=f"$\\ell_p/L$ = {lp:g}")
     try:
         from simulation.theory import uturn_threshold_mubar_over_c
@@ -683,6 +699,69 @@ def _theory_lines(c: float) -> dict:
             "c_mode_threshold_large_c": c_mode_threshold(None),
             "uturn_threshold_mubar_over_c": uturn_threshold_mubar_over_c(c),
             "uturn_threshold_large_c": uturn_threshold_mubar_over_c(None)}
+
+
+def _chart_xlim(turns) -> tuple:
+    """mubar/c window: the points with half a decade of margin, and always both theory lines."""
+    import numpy as np
+
+    x = _numeric(turns["mubar_over_c"])
+    x = x[np.isfinite(x) & (x > 0)]
+    lo, hi = (float(x.min()), float(x.max())) if x.size else (30.0, 3e5)
+    return min(0.4 * lo, 100.0), max(2.5 * hi, 5000.0)
+
+
+def _chart_ylim(turns) -> tuple:
+    import numpy as np
+
+    y = _numeric(turns["lp_over_l"])
+    y = y[np.isfinite(y) & (y > 0)]
+    return (0.6 * float(y.min()), 1.6 * float(y.max())) if y.size else (0.3, 10.0)
+
+
+def _numeric(series):
+    import pandas as pd
+
+    return pd.to_numeric(series, errors="coerce").to_numpy(dtype=float)
+
+
+def _simulator_c_threshold(config: SweepConfig | None, c: float | None) -> float | None:
+    """The C threshold (mubar/c) of the sweep's non-local simulator, from its linearisation (None otherwise)."""
+    if config is None or config.mobility != "nonlocal" or c is None:
+        return None
+    try:
+        from simulation.linearised import buckling_threshold
+    except ImportError:
+        return None
+    try:
+        return buckling_threshold(c, n_points=config.n_points, mobility="nonlocal")
+    except ValueError:  # no crossing in the bracket: nothing to draw
+        return None
+
+
+def thermal_table(runs: pd.DataFrame, config: SweepConfig | None = None) -> pd.DataFrame:
+    """The thermal level at the optical resolution per lp/L of a sweep (``sweep_thermal.csv``).
+
+    :func:`actintrack.resolution.thermal_levels` for each lp/L, with the
+    sweep's N and length, over as many independent frames as the median turn
+    of the sweep has ok frames (an upper estimate of the independent frames
+    of a turn, so an upper estimate of the thermal max E of a turn).
+    """
+    import numpy as np
+    import pandas as pd
+
+    from actintrack.resolution import thermal_levels
+
+    turns = _counted_turns(runs)
+    frames = _numeric(turns["n_ok_frames"]) if "n_ok_frames" in turns else np.array([])
+    frames = frames[np.isfinite(frames)]
+    per_turn = int(np.clip(np.median(frames), 5, 200)) if frames.size else 20
+    n_points = config.n_points if config is not None else int(np.nanmedian(_numeric(runs["n_points"])))
+    length = config.length_um if config is not None else float(np.nanmedian(_numeric(runs["length_um"])))
+    rows = [thermal_levels(float(lp), length, n_points=n_points, frames_per_turn=per_turn,
+                           n_samples=max(1000, 10 * per_turn))
+            for lp in sorted(runs["lp_over_l"].dropna().unique())]
+    return pd.DataFrame(rows)
 
 
 def write_sweep_outputs(out_dir, tasks: Sequence[Task] | None = None, *, config: SweepConfig | None = None,
@@ -724,8 +803,13 @@ def write_sweep_outputs(out_dir, tasks: Sequence[Task] | None = None, *, config:
             notes.append("phase chart and order-parameter figures skipped: actintrack.plots is not available")
         else:
             if len(turns):
-                save(plots.phase_chart(turns=turns, c=c), "phase_chart")
-                save(plots.order_parameter_figure(turns, c=c), "order_parameters")
+                simulator_c = _simulator_c_threshold(config, c)
+                thermal = thermal_table(runs, config)
+                files["thermal"] = write_table(thermal, out / f"{_STEM}_thermal.csv", parquet=parquet)
+                save(plots.phase_chart(turns=turns, c=c, xlim=_chart_xlim(turns), yscale="log",
+                                       ylim=_chart_ylim(turns), nonlocal_c_threshold=simulator_c), "phase_chart")
+                save(plots.order_parameter_figure(turns, c=c, xlim=_chart_xlim(turns), thermal=thermal,
+                                                  nonlocal_c_threshold=simulator_c), "order_parameters")
             else:
                 notes.append("phase chart and order-parameter figures skipped: no complete turn yet")
     meta = {"sweep": dataclasses.asdict(config) if config is not None else None,

@@ -103,3 +103,60 @@ def test_bad_tables_are_refused():
         plots.phase_chart(turns=turns.assign(regime="zigzag"))
     with pytest.raises(ActintrackError, match="source"):
         plots.order_parameter_figure(turns.assign(source="movie"))
+
+
+def _wedges(ax):
+    from matplotlib.patches import Wedge
+
+    return [p for p in ax.get_children() if isinstance(p, Wedge)]
+
+
+def test_phase_chart_shows_regime_shares_counts_and_the_simulator_threshold():
+    # One grid point with 6 tumbles, 3 C and 1 unclassified turn, another with 4 U:
+    # a pie per point whose wedges span 360 deg x share, the turn count beside it,
+    # experiments (filled) on top, and the non-local threshold as its own labelled line.
+    sims = pd.DataFrame({"mubar_over_c": [100.0] * 10 + [1e4] * 4, "lp_over_l": [2.0] * 14,
+                         "regime": ["tumble"] * 6 + ["C"] * 3 + ["unclassified"] + ["U"] * 4,
+                         "source": "simulation"})
+    experiment = pd.DataFrame({"mubar_over_c": [500.0], "lp_over_l": [1.7], "regime": ["C"],
+                               "source": "experiment"})
+    fig = plots.phase_chart(turns=pd.concat([sims, experiment]), nonlocal_c_threshold=287.0, yscale="log")
+    ax = fig.axes[0]
+    spans = {}
+    for wedge in _wedges(ax):
+        regime = wedge.get_gid().removeprefix("share_")
+        spans.setdefault(regime, []).append(wedge.theta2 - wedge.theta1)
+    assert spans == {"tumble": [pytest.approx(216.0)], "C": [pytest.approx(108.0)],
+                     "unclassified": [pytest.approx(36.0)], "U": [pytest.approx(360.0)]}
+    texts = {t.get_text() for t in ax.texts}
+    assert {"10", "4"} <= texts
+    assert _threshold_x(ax, "threshold_c_buckling_nonlocal") == pytest.approx(287.0)
+    assert any("non-local" in t and "287" in t for t in texts)
+    # one open outline per grid point, one filled marker per experiment turn
+    open_, filled = 0, 0
+    for collection in ax.collections:
+        faces = collection.get_facecolors()
+        if len(faces) and faces[0][3] > 0:
+            filled += len(collection.get_offsets())
+        else:
+            open_ += len(collection.get_offsets())
+    assert (open_, filled) == (2, 1)
+
+
+def test_order_parameter_figure_summarises_simulations_per_point_with_the_thermal_level():
+    # 5 C turns at one point: one marker at their median, a bar from the 25th to the 75th percentile.
+    energies = [2.0, 4.0, 6.0, 8.0, 100.0]
+    sims = pd.DataFrame({"mubar_over_c": [600.0] * 5, "lp_over_l": [2.0] * 5, "regime": ["C"] * 5,
+                         "source": "simulation", "max_energy": energies, "min_omega": [0.5] * 5,
+                         "delta_chi_rad": [3.0] * 5})
+    thermal = pd.DataFrame({"lp_over_l": [2.0], "max_energy_per_turn": [5.4], "min_omega_per_turn": [0.78]})
+    fig = plots.order_parameter_figure(sims, thermal=thermal)
+    ax = fig.axes[0]
+    (offsets,) = [c.get_offsets() for c in ax.collections if isinstance(c, PathCollection)]
+    assert offsets[0][1] == pytest.approx(np.median(energies))
+    (bars,) = [c for c in ax.collections if not isinstance(c, PathCollection)]
+    (segment,) = bars.get_segments()
+    assert sorted(segment[:, 1]) == pytest.approx([np.percentile(energies, 25), np.percentile(energies, 75)])
+    thermal_lines = [ln for ln in ax.get_lines() if ln.get_gid() == "thermal_energy"]
+    assert len(thermal_lines) == 1 and thermal_lines[0].get_ydata()[0] == pytest.approx(5.4)
+    assert [ln.get_ydata()[0] for ln in fig.axes[1].get_lines() if ln.get_gid() == "thermal_omega"] == [0.78]
