@@ -41,6 +41,7 @@ __all__ = [
     "DEFAULT_RESOLUTION",
     "resolved_centerline",
     "resolved_observables",
+    "thermal_samples",
     "thermal_levels",
 ]
 
@@ -127,6 +128,31 @@ def resolved_observables(centerline_um, resolution: OpticalResolution = DEFAULT_
     return obs
 
 
+def thermal_samples(lp_over_l: float, length_um: float, *, resolution: OpticalResolution = DEFAULT_RESOLUTION,
+                    n_points: int = 64, n_samples: int = 1000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame E (B/L) and omega of ``n_samples`` exact equilibrium shapes seen at the resolution.
+
+    See :func:`thermal_levels` for the parameters; deterministic for a given ``seed``.
+    """
+    from simulation.equilibrium import sample_equilibrium_angles
+
+    if not (isinstance(lp_over_l, (int, float)) and math.isfinite(lp_over_l) and lp_over_l > 0):
+        raise ActintrackError(f"thermal_levels: lp/L must be a positive number, got {lp_over_l!r}")
+    if n_points < 3 or n_samples < 1:
+        raise ActintrackError("thermal_levels: need n_points >= 3 and n_samples >= 1")
+    rng = np.random.default_rng(seed)
+    h = length_um / (n_points - 1)
+    energy = np.empty(n_samples)
+    omega = np.empty(n_samples)
+    for k in range(n_samples):
+        theta = sample_equilibrium_angles(rng, n_points, lp_over_l)
+        r = np.vstack([[0.0, 0.0], np.cumsum(h * np.column_stack([np.cos(theta), np.sin(theta)]), axis=0)])
+        q = resolved_centerline(r, resolution)
+        energy[k] = shape.bending_energy(q)
+        omega[k] = shape.omega_chi(q)[0]
+    return energy, omega
+
+
 def thermal_levels(lp_over_l: float, length_um: float, *, resolution: OpticalResolution = DEFAULT_RESOLUTION,
                    n_points: int = 64, frames_per_turn: int = 20, n_samples: int = 2000,
                    seed: int = 0) -> dict:
@@ -165,22 +191,10 @@ def thermal_levels(lp_over_l: float, length_um: float, *, resolution: OpticalRes
         ``min_omega_per_turn`` (expected extreme over ``frames_per_turn``
         frames), and the inputs.
     """
-    from simulation.equilibrium import sample_equilibrium_angles
-
-    if not (math.isfinite(lp_over_l) and lp_over_l > 0):
-        raise ActintrackError(f"thermal_levels: lp/L must be a positive number, got {lp_over_l!r}")
     if frames_per_turn < 1 or n_samples < frames_per_turn:
         raise ActintrackError("thermal_levels: need 1 <= frames_per_turn <= n_samples")
-    rng = np.random.default_rng(seed)
-    h = length_um / (n_points - 1)
-    energy = np.empty(n_samples)
-    omega = np.empty(n_samples)
-    for k in range(n_samples):
-        theta = sample_equilibrium_angles(rng, n_points, lp_over_l)
-        r = np.vstack([[0.0, 0.0], np.cumsum(h * np.column_stack([np.cos(theta), np.sin(theta)]), axis=0)])
-        q = resolved_centerline(r, resolution)
-        energy[k] = shape.bending_energy(q)
-        omega[k] = shape.omega_chi(q)[0]
+    energy, omega = thermal_samples(lp_over_l, length_um, resolution=resolution, n_points=n_points,
+                                    n_samples=n_samples, seed=seed)
     n_turns = n_samples // frames_per_turn
     blocks_e = energy[:n_turns * frames_per_turn].reshape(n_turns, frames_per_turn)
     blocks_o = omega[:n_turns * frames_per_turn].reshape(n_turns, frames_per_turn)

@@ -47,9 +47,13 @@ data; the first and last turn of each stretch of data extend to its ends.
 Consecutive ok samples more than ``max_gap_frames`` frames apart split the
 data (the unwrapping of chi cannot be trusted across a long gap). A run of
 non-quiet samples cut by the edge of a stretch (the start or end of the data,
-or a long gap) makes a *partial* turn: reported (``complete == False``,
-regime ``unclassified``) but never classified. An event hidden entirely in a
-long gap, with quiet samples on both sides, cannot be seen at all.
+or a long gap) makes a *partial* turn: reported with ``complete == False``
+and the reason (``partial_start``, ``partial_end``, ``partial``), and
+classified only when the frames seen decide it (``_classify_partial``: a
+flip seen from band to band, two folds running towards each other, one fold
+travelling steadily); its measures are those of the frames seen. An event
+hidden entirely in a long gap, with quiet samples on both sides, cannot be
+seen at all.
 
 How turns are classified (all thresholds are fields of :class:`TurnParams`)
 --------------------------------------------------------------------------
@@ -78,6 +82,16 @@ How turns are classified (all thresholds are fields of :class:`TurnParams`)
    equilibrium shapes 0.94, but 5 % of them below 0.65: hence the median over
    consecutive samples, since a C persists over many frames and thermal
    shapes decorrelate between frames).
+   Thermal reference: the fixed thresholds are not enough for floppy
+   filaments (at lp/L = 1, L = 10 um, thermal shapes reach omega 0.67 and
+   E 10 B/L at the optical resolution in 5 % of frames). So the decision uses only the
+   samples up to the end of the compressional passage
+   (``compressional_extent_rad``), and, when the quiet frames show thermal
+   bending, a C must also exceed the levels that exact equilibrium shapes of
+   the same filament reach (``thermal_energy_quantile`` of E,
+   ``thermal_omega_quantile`` of omega, at the effective lp/L that matches
+   the quiet frames' omega; ``thermal_lp_over_l``, ``thermal_energy_level``
+   and ``thermal_omega_level`` in the table).
 3. A fold without a flip (delta chi < pi) needs centrelines: a fold is a
    stretch of same-sign (smoothed) curvature whose tangent turns by at least
    ``fold_min_turning_rad``. It is ``S`` when at least ``s_min_fraction`` of
@@ -146,6 +160,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -192,6 +207,9 @@ TURN_EXTRA_COLUMNS = [
     "n_folds",
     "fold_radius_energy_um",
     "v_snake_um_per_strain",
+    "thermal_lp_over_l",
+    "thermal_energy_level",
+    "thermal_omega_level",
 ]
 
 _REQUIRED = ("frame", "end_to_end_um", "length_um", "chi_rad", "energy", "omega")
@@ -281,6 +299,32 @@ class TurnParams:
         this and lie at least ``2 curvature_smooth_um`` from both ends: the
         hairpin law holds while a formed fold travels, not while the J forms
         or the fold unwinds at the far end.
+    thermal_reference : bool
+        A flip is C only if its bending in the compressional quadrant also
+        lies beyond what thermal shapes of the same filament produce (module
+        docstring, "Thermal reference"); False: the fixed thresholds alone.
+    thermal_energy_quantile : float
+        Quantile of the thermal per-frame E that the running median of E must
+        exceed (0.95: a running median of 3 independent thermal frames does
+        so with probability 0.7 % per sample, and E and omega must both be
+        beyond their levels at once). Chosen on the sweep the README reports
+        (0.99 / 0.01 kept 100 % of the tumbles at mubar/c = 100 but called
+        only 44-69 % of the flips at 600 C for lp/L = 1-2; 0.95 / 0.05 gives
+        90-100 % and 81-100 %).
+    thermal_omega_quantile : float
+        Quantile of the thermal per-frame omega that the running median of
+        omega must fall below.
+    compressional_extent_rad : float
+        The samples of a flip used for the C decision: those whose axis has
+        rotated by at most this from the flow band it left (pi/2 is the
+        gradient direction; 3 pi / 4 keeps the passage through it, where a C
+        buckle is at its strongest, and leaves out the extensional quadrant,
+        where the filament is stretched straight).
+    partial_fold_travel : float
+        A partial turn with one fold is U when the fold, complete, travels
+        along the filament by at least this fraction of its length over the
+        frames seen (a J forming and tank-treading; a thermal wiggle does not
+        travel).
     """
 
     chi_band_rad: float = math.pi / 4
@@ -304,6 +348,11 @@ class TurnParams:
     energy_radius_subtract_baseline: bool = True
     v_fit_max_lee: float = 0.8
     v_fit_min_turning_rad: float = 0.9 * math.pi
+    thermal_reference: bool = True
+    thermal_energy_quantile: float = 0.95
+    thermal_omega_quantile: float = 0.05
+    compressional_extent_rad: float = 0.75 * math.pi
+    partial_fold_travel: float = 0.2
 
     def __post_init__(self):
         checks = {
@@ -321,6 +370,10 @@ class TurnParams:
             "s_min_fraction": 0 < self.s_min_fraction <= 1,
             "plateau_fraction": 0 < self.plateau_fraction < 1,
             "v_fit_max_lee": 0 < self.v_fit_max_lee <= 1,
+            "thermal_energy_quantile": 0.5 < self.thermal_energy_quantile < 1,
+            "thermal_omega_quantile": 0 < self.thermal_omega_quantile < 0.5,
+            "compressional_extent_rad": math.pi / 2 <= self.compressional_extent_rad < math.pi,
+            "partial_fold_travel": 0 < self.partial_fold_travel < 1,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
@@ -498,6 +551,7 @@ class _Series:
     length: np.ndarray
     end_to_end: np.ndarray
     segment: np.ndarray  # stretch id of each sample
+    n_points: np.ndarray = None
     theta: np.ndarray = None  # unwrapped axis angle, per stretch
     chi_step: np.ndarray = None  # |step| of theta into each sample
     quiet: np.ndarray = None
@@ -551,7 +605,7 @@ def _series(frames: pd.DataFrame, filament: int, params: TurnParams) -> _Series 
     return _Series(frame=frame, step=step, clock=clock, clock_name=clock_name, time=time,
                    strain=strain, chi=_column(df, "chi_rad"), omega=_column(df, "omega"),
                    energy=_column(df, "energy"), lee=lee_um / length, length=length,
-                   end_to_end=lee_um, segment=segment)
+                   end_to_end=lee_um, segment=segment, n_points=_column(df, "n_points"))
 
 
 def _annotate(series: _Series, params: TurnParams) -> None:
@@ -668,6 +722,80 @@ def _baseline_energy(series: _Series) -> float:
     spread = 1.4826 * float(np.median(mode - below)) if below.size else 0.0
     kept = e[e <= mode + 3 * spread + 1e-12 * max(abs(mode), 1.0)]
     return float(np.median(kept))
+
+
+@dataclass(frozen=True)
+class _Thermal:
+    """Bending that thermal shapes of this filament produce (per frame, at the optical resolution)."""
+
+    lp_over_l: float  # effective lp/L of the quiet frames (thermal and measurement noise together)
+    energy: float  # thermal_energy_quantile of E
+    omega: float  # thermal_omega_quantile of omega
+
+
+@lru_cache(maxsize=256)
+def _thermal_stats(lp_key: float, length_key: float, n_points: int, q_energy: float,
+                   q_omega: float) -> tuple[float, float, float, float]:
+    """(median E, quantile q_energy of E, median 1 - omega, quantile q_omega of omega) of thermal shapes."""
+    from .resolution import thermal_samples
+
+    energy, omega = thermal_samples(lp_key, length_key, n_points=n_points, n_samples=_THERMAL_SAMPLES)
+    return (float(np.median(energy)), float(np.quantile(energy, q_energy)), float(np.median(1.0 - omega)),
+            float(np.quantile(omega, q_omega)))
+
+
+def _round_sig(x: float, digits: int = 2) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+def _thermal_reference(series: _Series, baseline: float, params: TurnParams) -> _Thermal | None:
+    """The thermal level of this filament's bending (None when it cannot be told).
+
+    The quiet frames' sphericity fixes an effective lp/L: 1 - omega is set
+    by the lowest bending modes, which the microscope resolves and which
+    localisation noise barely moves, and for thermal shapes it is close to
+    proportional to L / lp. So ``lp_eff`` is the lp/L at which exact
+    equilibrium shapes (the filament's length and point count, seen at the
+    optical resolution: :func:`actintrack.resolution.thermal_samples`) have
+    the quiet frames' median 1 - omega (one rescaling from lp/L = 1, then
+    one refinement). Those shapes give the thermal levels: omega's
+    ``thermal_omega_quantile`` and E's ``thermal_energy_quantile``: the
+    quiet frames' E (the baseline) split into a thermal part (at most the
+    thermal median, scaled by the quantile-to-median ratio of thermal E:
+    a few modes, a broad distribution) and the rest, measurement noise
+    (the sum over many modes, narrow, added as it is). A filament
+    with (almost) no quiet bending has no thermal reference: the fixed
+    thresholds decide alone.
+    """
+    if not params.thermal_reference:
+        return None
+    quiet_omega = series.omega[series.quiet & np.isfinite(series.omega)]
+    length = _nan_stat(np.median, series.length)
+    if quiet_omega.size < 3 or not np.isfinite(length) or length <= 0:
+        return None
+    deficit = float(np.median(1.0 - quiet_omega))
+    n_points = _nan_stat(np.median, series.n_points) if series.n_points is not None else float("nan")
+    n_points = int(np.clip(n_points, 16, 128)) if np.isfinite(n_points) else 64
+    length = _round_sig(length, 3)
+    qe, qo = params.thermal_energy_quantile, params.thermal_omega_quantile
+    at_one = _thermal_stats(1.0, length, n_points, qe, qo)[2]
+    if not deficit > at_one / _THERMAL_MAX_LP:
+        return None  # thermal bending below anything a C could be confused with
+    lp_eff = _round_sig(min(max(at_one / deficit, 0.05), _THERMAL_MAX_LP))
+    lp_eff = _round_sig(min(max(lp_eff * _thermal_stats(lp_eff, length, n_points, qe, qo)[2] / deficit,
+                                0.05), _THERMAL_MAX_LP))
+    e_median, e_level, _, o_level = _thermal_stats(lp_eff, length, n_points, qe, qo)
+    # The quiet energy is thermal (broad: a few modes, its quantile a multiple of its median) plus
+    # noise (narrow: the sum over many modes, added as it is).
+    quiet = baseline if np.isfinite(baseline) else e_median
+    thermal_part = min(quiet, e_median)
+    return _Thermal(lp_eff, thermal_part * e_level / e_median + (quiet - thermal_part), o_level)
+
+
+#: Equilibrium shapes drawn per thermal reference (quantiles 0.01 / 0.99 to about 10 % in E).
+_THERMAL_SAMPLES = 1000
+#: Above this effective lp/L the thermal reference is not used (thermal omega then stays above 0.999).
+_THERMAL_MAX_LP = 1e3
 
 
 # --------------------------------------------------------------------------
@@ -837,8 +965,9 @@ def classify_turns(frames: pd.DataFrame, centerlines: pd.DataFrame | None = None
         return _empty_turns()
     lines = _centerline_lookup(centerlines, filament)
     baseline = _baseline_energy(series)
+    thermal = _thermal_reference(series, baseline, params)
     psi = _end_to_end_angles(series, lines)
-    rows = [_measure_turn(number, t, series, lines, psi, baseline, params, filament)
+    rows = [_measure_turn(number, t, series, lines, psi, baseline, params, filament, thermal)
             for number, t in enumerate(windows)]
     out = pd.DataFrame(rows, columns=columns)
     out.attrs["clock"] = series.clock_name
@@ -879,7 +1008,7 @@ def _nan_stat(fn, values):
     return float(fn(values)) if values.size else float("nan")
 
 
-def _measure_turn(number, t: _Turn, series: _Series, lines, psi, baseline, params, filament):
+def _measure_turn(number, t: _Turn, series: _Series, lines, psi, baseline, params, filament, thermal=None):
     w = slice(t.start, t.stop + 1)
     energy = series.energy[w]
     chi = series.chi[w]
@@ -920,29 +1049,174 @@ def _measure_turn(number, t: _Turn, series: _Series, lines, psi, baseline, param
         "n_folds": 0,
         "fold_radius_energy_um": float("nan"),
         "v_snake_um_per_strain": float("nan"),
+        "thermal_lp_over_l": thermal.lp_over_l if thermal is not None else float("nan"),
+        "thermal_energy_level": thermal.energy if thermal is not None else float("nan"),
+        "thermal_omega_level": thermal.omega if thermal is not None else float("nan"),
     }
     reason = _undecided(t, series, row, params)
     if reason:
         row["reason"] = reason
+        if reason.startswith("partial"):
+            _classify_partial(row, t, series, lines, baseline, params, thermal)
         return row
     flip = np.isfinite(t.half_turns) and t.half_turns != 0
     if flip:
-        # Decide on the whole turn (a buckle may peak anywhere in the
-        # compressional quadrant, also inside the flow band) after a running
-        # median: a C buckle lasts a good part of the flip (of order
-        # 1 / shear rate, many frames), whereas thermal shapes decorrelate
-        # between frames (mode 1 of an 8 um actin filament relaxes in ~10 ms,
-        # frames are 65 ms apart) and a mis-segmented frame is a single
-        # outlier; neither survives a median over a few consecutive samples.
-        k = params.classify_median_samples
-        e_med = _running_median(series.energy[w], k)
-        o_med = _running_median(series.omega[w], k)
-        rise = _nan_stat(np.max, e_med) - (baseline if np.isfinite(baseline) else 0.0)
-        bent = rise >= params.c_energy_rise and _nan_stat(np.min, o_med) <= params.c_omega_max
-        row["regime"] = "C" if bent else "tumble"
+        direction = 1.0 if t.half_turns > 0 else -1.0
+        start_band = series.band[t.ev_start - 1] if t.ev_start > t.start else float("nan")
+        if not np.isfinite(start_band):
+            start_band = float(np.round(series.theta[t.start] / math.pi))
+        row["regime"] = "C" if _bent(series, t, start_band, direction, baseline, params, thermal) else "tumble"
         return row
     _measure_fold_turn(row, t, series, lines, baseline, params)
     return row
+
+
+def _compressional(series: _Series, t: _Turn, start_band: float, direction: float, params) -> np.ndarray:
+    """Mask over the turn's window: the samples up to the end of the compressional passage.
+
+    The axis' rotation from the band it left, ``d = (theta - band pi) *
+    direction``, runs from 0 to pi over a flip; the samples before the first
+    one with ``d > compressional_extent_rad`` (the compressional quadrant and
+    the passage through the gradient direction) are kept, the extensional
+    quadrant, where the flow stretches the filament straight, is not.
+    """
+    theta = series.theta[t.start:t.stop + 1]
+    d = (theta - start_band * math.pi) * direction
+    beyond = np.flatnonzero(d > params.compressional_extent_rad)
+    mask = np.ones(theta.size, dtype=bool)
+    if beyond.size:
+        mask[beyond[0]:] = False
+    return mask
+
+
+def _bent(series: _Series, t: _Turn, start_band: float, direction: float, baseline: float, params,
+          thermal: _Thermal | None) -> bool:
+    """Whether a flip bent as a whole (C) during its compressional passage.
+
+    E and omega after a running median over ``classify_median_samples``
+    samples: a C buckle lasts a good part of the flip (of order 1 / shear
+    rate, many frames), whereas thermal shapes decorrelate between frames
+    (mode 1 of an 8 um actin filament relaxes in ~10 ms, frames are 65 ms
+    apart) and a mis-segmented frame is a single outlier; neither survives a
+    median over a few consecutive samples. Bent means: max E at least
+    ``c_energy_rise`` above the quiet baseline and min omega at most
+    ``c_omega_max`` (a mode-1 bend of about 1.4 rad), and, with a thermal
+    reference, both beyond the thermal levels of this filament (E above,
+    omega below), so that thermal bending of a floppy filament is not read
+    as buckling.
+    """
+    w = slice(t.start, t.stop + 1)
+    k = params.classify_median_samples
+    e_med = _running_median(series.energy[w], k)
+    o_med = _running_median(series.omega[w], k)
+    mask = _compressional(series, t, start_band, direction, params)
+    if not np.any(mask & np.isfinite(e_med)):
+        mask = np.ones(e_med.size, dtype=bool)
+    peak, low = _nan_stat(np.max, e_med[mask]), _nan_stat(np.min, o_med[mask])
+    rise = peak - (baseline if np.isfinite(baseline) else 0.0)
+    bent = rise >= params.c_energy_rise and low <= params.c_omega_max
+    if bent and thermal is not None:
+        bent = peak > thermal.energy and low < thermal.omega
+    return bool(bent)
+
+
+def _classify_partial(row: dict, t: _Turn, series: _Series, lines, baseline, params, thermal) -> None:
+    """Classify a turn cut by the edge of the data when the frames seen decide it (updates ``row``).
+
+    ``complete`` stays False and ``reason`` says where it was cut; the
+    extremes of a partial turn (max E, min omega, delta chi) are those of the
+    frames seen. The regime is decided as follows, and left
+    ``unclassified`` otherwise:
+
+    - the axis seen crossing the gradient direction (once, with no
+      ambiguous step), clockwise as the flow turns it, from one flow band
+      into the next, with a quiet side (not cut at both ends): a flip. ``C`` when it bent (:func:`_bent`, on the
+      compressional samples seen); ``tumble`` when it did not and its
+      compressional passage was seen on at least ``min_event_frames``
+      samples before the crossing, since a buckle could otherwise have been
+      missed;
+    - no crossing, and two or more complete folds (turning at least
+      ``onset_turning_rad``) on at least ``min_event_frames`` of the event's
+      frames and on at least ``s_min_fraction`` of those showing complete
+      folds: ``S``;
+    - no crossing, one complete fold on at least ``min_event_frames`` of
+      the event's frames, travelling along the filament by at least
+      ``partial_fold_travel`` of its length over them, steadily (position
+      against time correlated by at least 0.9): ``U``; the S's two folds must
+      likewise run towards each other (their gap shrinking steadily).
+    """
+    n_ok = row["n_ok_frames"]
+    if n_ok < params.min_ok_frames or n_ok / (n_ok + row["n_missing_frames"]) < params.min_ok_fraction:
+        return
+    ev = slice(t.ev_start, t.ev_stop + 1)
+    if np.max(series.chi_step[ev], initial=0.0) > params.max_chi_step_rad:
+        return  # the sense of rotation is not known
+    theta = series.theta[t.start:t.stop + 1]
+    fin = np.flatnonzero(np.isfinite(theta))
+    if fin.size < 2:
+        return
+    nearest = np.round(theta[fin] / math.pi)
+    crossings = np.flatnonzero(np.diff(nearest) != 0)
+    if crossings.size > 1:
+        return  # more than one flip, or back and forth: not one turn seen
+    if crossings.size == 1:
+        i = crossings[0]
+        direction = float(np.sign(nearest[i + 1] - nearest[i]))
+        start_band = float(nearest[i])
+        # A flip seen means seen from band to band, in the sense the flow turns it (clockwise for
+        # the conventions' flow along +x and gradient along +y): the cut may only hide the quiet
+        # part before or after. A rotation the other way is no flip in this flow.
+        # It also needs a quiet (aligned, extended) side: a flow flip starts from, or ends in, one.
+        d = (theta[fin] - start_band * math.pi) * direction
+        # Band to band: seen from within half a band's width of the first band's edge to as far past
+        # the gradient direction (d = pi/2 +- chi_band / 2).
+        reach = 0.5 * params.chi_band_rad
+        if ((t.open_start and t.open_end) or direction != _FLOW_SENSE or d[0] > math.pi / 2 - reach
+                or d[-1] < math.pi / 2 + reach):
+            return
+        if _bent(series, t, start_band, direction, baseline, params, thermal):
+            row["regime"] = "C"
+        elif i + 1 >= params.min_event_frames:  # the compressional passage seen on enough samples
+            row["regime"] = "tumble"
+        return
+    if not lines:
+        return
+    one, two = [], []  # (sample, fold position / L): one fold; (sample, gap between the outer folds / L)
+    for i in range(t.ev_start, t.ev_stop + 1):
+        r = lines.get(int(series.frame[i]))
+        if r is None:
+            continue
+        length = shape.contour_length(r)
+        formed = [f for f in find_folds(r, params) if abs(f.turning_rad) >= params.onset_turning_rad]
+        if len(formed) >= 2:
+            two.append((i, (formed[-1].s_peak_um - formed[0].s_peak_um) / length))
+        elif len(formed) == 1:
+            one.append((i, formed[0].s_peak_um / length))
+    # Folds of a turn travel steadily (tank-treading; an S's two folds run towards each other),
+    # whereas thermal or beating wiggles come and go in place or back and forth.
+    if (len(two) >= params.min_event_frames and len(two) >= params.s_min_fraction * (len(one) + len(two))
+            and _steady_travel(two, params.partial_fold_travel, sign=-1.0)):
+        row["regime"], row["n_folds"] = "S", 2
+    elif len(one) >= params.min_event_frames and _steady_travel(one, params.partial_fold_travel):
+        row["regime"], row["n_folds"] = "U", 1
+
+
+#: Sense of rotation of a flip in the conventions' shear flow (U = shear_rate y e_x): clockwise.
+_FLOW_SENSE = -1.0
+
+#: Least |correlation| of a fold's position (or an S's fold gap) with time for steady travel.
+_STEADY_CORRELATION = 0.9
+
+
+def _steady_travel(samples, least: float, sign: float = 0.0) -> bool:
+    """Positions that change by at least ``least`` and steadily in time (|r| >= 0.9; of ``sign`` if given)."""
+    i, x = (np.array(v, dtype=float) for v in zip(*samples))
+    if np.ptp(x) < least or np.ptp(i) == 0:
+        return False
+    r = float(np.corrcoef(i, x)[0, 1])
+    if not np.isfinite(r):
+        return False
+    return r * sign >= _STEADY_CORRELATION if sign else abs(r) >= _STEADY_CORRELATION
 
 
 def _undecided(t: _Turn, series: _Series, row: dict, params: TurnParams) -> str:

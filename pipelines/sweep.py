@@ -81,7 +81,7 @@ __all__ = [
 
 #: Part of every task's key: bump it when the task's computation changes in a way that
 #: invalidates stored results (a re-run then recomputes everything).
-SWEEP_TASK_VERSION = 2  # 2: frames and turns at the optical resolution (actintrack.resolution)
+SWEEP_TASK_VERSION = 3  # 2: frames and turns at the optical resolution (actintrack.resolution); 3: thermal C criterion, partial turns
 
 #: Columns that precede the turn columns in ``sweep_runs.csv``.
 RUN_COLUMNS = ["task", "run_status", "error", "source", "mubar_over_c", "lp_over_l", "replicate", "seed",

@@ -455,6 +455,30 @@ def test_thermal_shapes_do_not_make_a_tumble_a_c_buckle():
         assert list(c_buckle["regime"]) == ["C"] * 3
 
 
+def test_thermal_reference_keeps_floppy_tumbles_tumbles():
+    # Issue 14: at lp/L = 1 (L = 10 um) every frame of a tumbling rod carries
+    # equilibrium thermal shapes (modes 1-5, independent between frames).
+    # The fixed thresholds alone read nearly all of these flips as C; against
+    # the thermal level of the same filament (effective lp/L from its quiet
+    # omega, exact equilibrium shapes at the optical resolution) at least 70 %
+    # are tumbles (measured 9 of 12 classified over these 4 seeds: with the 95 %
+    # thermal quantiles about one flip in 5-10 still passes). A real C buckle
+    # (Theta = 3 rad) carrying the same noise stays C.
+    with_reference, without, buckles = [], [], []
+    for seed in range(4):
+        frames, lines = tables_from_sequence(thermal_tumble_sequence(length=10.0, lp=10.0, seed=seed))
+        turns = classify_turns(frames, lines)
+        assert turns["thermal_lp_over_l"].between(0.7, 1.5).all()  # the effective lp/L found: ~1
+        with_reference += [r for r in turns["regime"] if r != "unclassified"]
+        without += [r for r in classify_turns(frames, lines, TurnParams(thermal_reference=False))["regime"]
+                    if r != "unclassified"]
+        frames, lines = tables_from_sequence(thermal_tumble_sequence(length=10.0, lp=10.0, bend=3.0, seed=seed))
+        buckles += [r for r in classify_turns(frames, lines)["regime"] if r != "unclassified"]
+    assert without.count("C") >= 0.9 * len(without)
+    assert with_reference.count("tumble") >= 0.7 * len(with_reference)
+    assert buckles and set(buckles) == {"C"}
+
+
 def test_mixed_sequence_keeps_each_turn_apart():
     tumble = tumble_sequence(n_flips=2)  # ends pointing along +x
     u_turn = u_turn_sequence()  # from +x to -x, sampled twice as densely
@@ -474,11 +498,34 @@ def test_mixed_sequence_keeps_each_turn_apart():
 # partial turns, gaps, undecided turns
 # --------------------------------------------------------------------------
 
-def test_partial_turns_are_marked_and_not_classified():
+def test_partial_turns_are_marked_and_classified_when_the_frames_decide():
+    # Issue 14: a U turn cut while its fold travels is a U (the fold formed at
+    # an end and travelled steadily), still marked partial; cut before its J
+    # had travelled it is undecided.
     u_turn = u_turn_sequence()
     frames, lines = tables_from_sequence(u_turn[:130])  # ends while the fold travels
     (turn,) = classify_turns(frames, lines).itertuples()
+    assert not turn.complete and turn.regime == "U" and turn.reason == "partial_end" and turn.n_folds == 1
+    frames, lines = tables_from_sequence(u_turn[:85])  # ends 8 frames into the event: the fold has barely moved
+    (turn,) = classify_turns(frames, lines).itertuples()
     assert not turn.complete and turn.regime == "unclassified" and turn.reason == "partial_end"
+    # An S turn cut at both ends, its two folds travelling in from both ends: S.
+    s_turn = s_turn_sequence()
+    (turn,) = classify_turns(*tables_from_sequence(s_turn[85:140])).itertuples()  # event: frames 73-146
+    assert not turn.complete and turn.reason == "partial" and turn.regime == "S" and turn.n_folds == 2
+    # A tumble cut after its flip (band to band seen, the quiet end missing): a tumble.
+    tumble = tumble_sequence(n_flips=1)
+    full = classify_turns(*tables_from_sequence(tumble))
+    stop = int(full["event_frame_end"].iloc[0]) + 1
+    (turn,) = classify_turns(*tables_from_sequence(tumble[:stop])).itertuples()
+    assert not turn.complete and turn.reason == "partial_end" and turn.regime == "tumble"
+    c_buckle = tumble_sequence(n_flips=1, bend=2.5)
+    (turn,) = classify_turns(*tables_from_sequence(c_buckle[:stop])).itertuples()
+    assert not turn.complete and turn.regime == "C"
+    # ... and the same flip mirrored (counter-clockwise: not what this flow does) is not classified.
+    mirrored = [(g, r * np.array([1.0, -1.0])) for g, r in tumble[:stop]]
+    (turn,) = classify_turns(*tables_from_sequence(mirrored)).itertuples()
+    assert turn.regime == "unclassified"
 
     tumble = tumble_sequence()
     full = classify_turns(*tables_from_sequence(tumble))
@@ -831,3 +878,32 @@ def test_rendered_s_turn_movie_is_classified_s(tmp_path):
     res = process.process_movie(movie, out=tmp_path / "out", quiet=True, overlay=False)
     complete = classify_turns(res.frames, res.centerlines).query("complete")
     assert list(complete["regime"]) == ["S"]
+
+
+@pytest.mark.parametrize("kind", ["U", "S"])
+def test_rendered_partial_u_and_s_movies_are_classified_as_partial(tmp_path, kind):
+    # Issue 14: movies that end (U) or start and end (S) in the middle of a
+    # turn, rendered like the sample movies (0.103 um/px, PSF 1.3 px, SNR ~10)
+    # and traced by process: the frames seen decide the regime (one fold
+    # travelling; two folds running in from both ends), and the turn stays
+    # marked partial.
+    process = pytest.importorskip("actintrack.process")
+    render = pytest.importorskip("actintrack.render")
+    if kind == "U":
+        seq = u_turn_sequence(length=16.0, radius=0.8, speed=1.5, d_strain=0.2)[:60]  # ends mid-travel (event: 38-77)
+        expected_reason = "partial_end"
+    else:
+        seq = s_turn_sequence(length=16.0, radius=0.8, speed=1.5, d_strain=0.2)[37:50]  # both ends cut (event: 34-54)
+        expected_reason = "partial"
+    strains = np.array([g for g, _ in seq])
+    shapes = [r - shape.center_of_mass(r) for _, r in seq]
+    params = render.RenderParams(shape=(80, 180), photons_per_um=1.0)
+    params = dataclasses.replace(params, photons_per_um=render.photons_per_um_for_snr(10.0, params, shapes[:1]))
+    movie = tmp_path / f"partial_{kind}.tif"
+    _, truth = render.render_movie(shapes, params, movie, time_s=strains / SHEAR_RATE, seed=3,
+                                   origin_um=render.origin_for_center(params, (0.0, 0.0)), shear_rate_s=SHEAR_RATE)
+    (truth_turn,) = classify_turns(truth.frames, truth.centerlines).itertuples()
+    assert (truth_turn.regime, truth_turn.complete, truth_turn.reason) == (kind, False, expected_reason)
+    res = process.process_movie(movie, out=tmp_path / "out", quiet=True, overlay=False)
+    (turn,) = classify_turns(res.frames, res.centerlines).itertuples()
+    assert (turn.regime, turn.complete, turn.reason) == (kind, False, expected_reason)
