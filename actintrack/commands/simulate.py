@@ -138,11 +138,8 @@ def run(args) -> int:
               f"N = {params.n_points}, dt = {dt:.3g} relaxation times, {per_output * (n_out - 1)} steps, "
               f"{params.mobility} mobility", file=sys.stderr)
     trajectory = simulate(params, progress=not args.quiet)
-    # tables on the scale of a movie (E, omega at the optical resolution; raw values kept)
-    from actintrack.resolution import DEFAULT_RESOLUTION
-
-    paths = trajectory.write(out, STEM, parquet=args.parquet, resolution=DEFAULT_RESOLUTION)
-    frames = trajectory.frames_table(resolution=DEFAULT_RESOLUTION)
+    paths = trajectory.write(out, STEM, parquet=args.parquet)
+    frames = trajectory.frames_table()
     summary = {
         "out": str(out),
         "files": {k: str(v) for k, v in paths.items()},
