@@ -68,7 +68,7 @@ def _check_columns(turns: pd.DataFrame, needed, what: str) -> pd.DataFrame:
     return turns
 
 
-def _scatter_turns(ax, turns: pd.DataFrame, x: str, y: str, size: float = 36.0) -> dict:
+def _scatter_turns(ax, turns: pd.DataFrame, x: str, y: str, size: float = 36.0, edge: str | None = None) -> dict:
     """One scatter per (regime, source); returns the regimes drawn, in REGIME_STYLES order."""
     drawn = {}
     for regime, style in REGIME_STYLES.items():
@@ -79,8 +79,9 @@ def _scatter_turns(ax, turns: pd.DataFrame, x: str, y: str, size: float = 36.0) 
                 continue
             filled = source == "experiment"
             ax.scatter(rows[x], rows[y], s=size, marker=style["marker"], linewidths=1.2,
-                       facecolors=style["color"] if filled else "none", edgecolors=style["color"],
-                       label=f"_{regime} ({source})", zorder=3)
+                       facecolors=style["color"] if filled else "none",
+                       edgecolors=edge if (edge and filled) else style["color"],
+                       label=f"_{regime} ({source})", zorder=4)
             drawn[regime] = True
     return drawn
 
@@ -230,7 +231,8 @@ def phase_chart(ax=None, turns: pd.DataFrame | None = None, c: float | None = No
             ax.scatter(xy[:, 0], xy[:, 1], s=(2 * pie_radius_pt + 1.5) ** 2, marker="o", facecolors="none",
                        edgecolors="0.2", linewidths=0.8, label="_grid points (simulation)", zorder=3)
         experiments = turns[turns["source"].astype(str) == "experiment"]
-        drawn.update(_scatter_turns(ax, experiments, "mubar_over_c", "lp_over_l", size=30.0))
+        # black edges: an experiment stays visible on a pie of its own colour
+        drawn.update(_scatter_turns(ax, experiments, "mubar_over_c", "lp_over_l", size=30.0, edge="black"))
         drawn = {r: True for r in REGIME_STYLES if r in drawn}
     note = _draw_thresholds(ax, thresholds, nonlocal_c_threshold, c)
     ax.set_xlabel(r"$\bar\mu / c$")
@@ -240,7 +242,10 @@ def phase_chart(ax=None, turns: pd.DataFrame | None = None, c: float | None = No
         from matplotlib.ticker import FuncFormatter, NullFormatter
 
         if turns is not None and len(turns):
-            values = np.unique(pd.to_numeric(turns["lp_over_l"], errors="coerce").dropna().to_numpy(float))
+            # ticks at the simulations' grid values (experiments lie anywhere), else at the experiments'
+            grid = turns[turns["source"].astype(str) == "simulation"]
+            grid = grid if len(grid) else turns
+            values = np.unique(pd.to_numeric(grid["lp_over_l"], errors="coerce").dropna().to_numpy(float))
             values = values[values > 0]
             if 0 < values.size <= 8:
                 ax.set_yticks(values)
