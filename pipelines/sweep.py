@@ -420,11 +420,13 @@ def simulate_point(context: TaskContext) -> dict:
     write_table(turns, context.workdir / f"{stem}_turns.csv", parquet=parquet)
     if store.get("centerlines"):
         write_table(centerlines, context.workdir / f"{stem}_centerlines.csv", parquet=parquet)
-    write_meta(context.workdir / f"{stem}_meta.json", {
-        "kind": "simulation", "stem": stem, "sweep_point": params["point"],
-        "simulation": sim_params.to_dict() if hasattr(sim_params, "to_dict") else dataclasses.asdict(sim_params),
-        "turns": turn_params_dict() if turn_params_dict else None,
-        "observed_resolution": DEFAULT_RESOLUTION.to_dict()})
+    # The run's own meta (kind, params, seed, run facts, units) as ``Trajectory.write`` records it, so
+    # that readers of a simulation folder (``actintrack persistence``) find mubar under ``params``.
+    meta = trajectory.meta()
+    meta.update({"stem": stem, "sweep_point": params["point"],
+                 "turns": turn_params_dict() if turn_params_dict else None,
+                 "observed_resolution": DEFAULT_RESOLUTION.to_dict()})
+    write_meta(context.workdir / f"{stem}_meta.json", meta)
     complete = turns[turns["complete"].astype(bool)] if "complete" in turns else turns
     counts = complete["regime"].value_counts().to_dict() if len(complete) else {}
     return {

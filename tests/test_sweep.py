@@ -320,3 +320,24 @@ def test_regimes_at_lp2_match_the_paper(tmp_path, scheduler_address):
     # and the order parameters move as in Fig. 3: min omega falls, delta chi drops below pi for U
     assert points.loc[100.0, "min_omega_median"] > points.loc[600.0, "min_omega_median"] > points.loc[1e4, "min_omega_median"]
     assert points.loc[1e4, "delta_chi_rad_median"] < 0.5 * math.pi < points.loc[600.0, "delta_chi_rad_median"]
+
+
+@needs_simulator
+def test_a_sweep_run_folder_reads_as_a_simulation_in_persistence(tmp_path):
+    """A sweep run's meta.json is the trajectory's own (``params``), so ``persistence`` sees its mubar.
+
+    Before, sweep wrote the parameters under ``simulation`` and the reader found mubar = 0,
+    so its "not thermal" warning never fired for sweep runs.
+    """
+    from actintrack.commands.persistence import _centerlines_from_table
+
+    config = SweepConfig(mubar_over_c=(100,), lp_over_l=(2,), seeds=1, strain=2, n_points=16, keep_centerlines=True)
+    result = run_sweep(config, tmp_path, workers=0, progress=False, figures=False)
+    assert result.report.ok
+    lines = sorted(tmp_path.rglob("*_centerlines.csv"))
+    assert len(lines) == 1
+    meta = json.loads(lines[0].with_name(lines[0].name.replace("_centerlines.csv", "_meta.json")).read_text())
+    assert meta["seed"] == meta["params"]["seed"]
+    _table, note, simulated = _centerlines_from_table(lines[0])
+    assert simulated is not None, note
+    assert simulated["mubar"] == pytest.approx(meta["params"]["mubar"]) and simulated["mubar"] > 0
