@@ -40,18 +40,19 @@ from simulation.stepper import RESOLVED_RATE  # noqa: E402
 C = 15.0
 LAMBDA_1 = (C + 2.0) * BETA_1**4
 SEEDS = (1, 2, 3)
-#: steps per run for each dt lambda_1: ~300 slowest relaxation times or more (150 at 1e-4,
+#: steps per run for each dt lambda_1 (other values given with --dt: 3e5): ~300 slowest relaxation times or more (150 at 1e-4,
 #: where the a_1 figure is correspondingly less certain)
 STEPS = {1e-4: 1_500_000, 1e-3: 600_000, 1e-2: 300_000, 1e-1: 100_000, 1.0: 30_000}
 
 
-def measure(n_points: int, mobility: str, lp_over_L: float, dt_lambda: float, resolved_rate) -> dict:
+def measure(n_points: int, mobility: str, lp_over_L: float, dt_lambda: float, resolved_rate,
+            mobility_shape: str = "deterministic") -> dict:
     """Pooled relative biases over :data:`SEEDS`."""
     energy, energy_se, modes, modes_se = [], [], [], []
     for seed in SEEDS:
-        m = measure_equilibrium(n_points, C, mobility, lp_over_L, dt_lambda / LAMBDA_1, STEPS[dt_lambda],
+        m = measure_equilibrium(n_points, C, mobility, lp_over_L, dt_lambda / LAMBDA_1, STEPS.get(dt_lambda, 300_000),
                                 max(1, int(round(5e-3 / dt_lambda))), seed=seed,
-                                resolved_rate=resolved_rate)
+                                resolved_rate=resolved_rate, mobility_shape=mobility_shape)
         energy.append(m.energy / m.energy_exact - 1.0)
         energy_se.append(m.energy_se / m.energy_exact)
         modes.append(m.mode_variance / m.mode_variance_exact - 1.0)
@@ -73,18 +74,24 @@ def main(argv=None) -> int:
     parser.add_argument("--full-shape-mobility", action="store_true",
                         help="evaluate the mobility on the full shape every step (the scheme before "
                              "the resolved-shape mobility; shows the bias that removed)")
+    parser.add_argument("--resolved-shape-mobility", action="store_true",
+                        help="evaluate the mobility and flow force on the resolved modes only (the scheme "
+                             "before the deterministic shape; see simulation.stepper)")
+    parser.add_argument("--dt", type=float, nargs="+", default=list(STEPS),
+                        help="the dt lambda_1 rows to run (default: all of %(default)s)")
     args = parser.parse_args(argv)
     rate = None if args.full_shape_mobility else RESOLVED_RATE
+    shape = "full" if rate is None else ("resolved" if args.resolved_shape_mobility else "deterministic")
     stiffness = (1.0,) if args.quick else (0.5, 1.0, 2.0)
-    print(f"mobility on the {'full' if rate is None else 'resolved'} shape "
-          f"({'every mode' if rate is None else f'modes with dt lambda_n <= {rate:g}'})")
+    print(f"mobility on the {shape} shape "
+          f"({'every mode' if rate is None else f'modes with dt lambda_n <= {rate:g} resolved'})")
     print(f"N = {args.n}, {args.mobility} mobility, c = {C:g}; relative bias (measured/exact - 1) "
           f"+- standard error, {len(SEEDS)} seeds pooled")
     print(f"{'L/lp':>5} {'dt lambda_1':>11}   {'<E>':>16}   " + "   ".join(f"{f'<a_{n}^2>':>16}" for n in range(1, 5)))
     for l_over_lp in stiffness:
-        for dt_lambda in STEPS:
+        for dt_lambda in args.dt:
             t0 = time.perf_counter()
-            r = measure(args.n, args.mobility, 1.0 / l_over_lp, dt_lambda, rate)
+            r = measure(args.n, args.mobility, 1.0 / l_over_lp, dt_lambda, rate, shape)
             cells = [f"{100 * r['energy']:+6.2f} +- {100 * r['energy_se']:4.2f} %"]
             cells += [f"{100 * b:+6.2f} +- {100 * s:4.2f} %" for b, s in zip(r["modes"], r["modes_se"])]
             print(f"{l_over_lp:5.2g} {dt_lambda:11.0e}   " + "   ".join(cells)

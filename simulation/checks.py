@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from actintrack.shape import bending_energy, end_to_end, resample, tangent_modes
+from actintrack.shape import bending_energy, center_of_mass, end_to_end, resample, tangent_modes
 
 from .equilibrium import (
     end_to_end_msd_discrete,
@@ -157,3 +157,55 @@ def turn_events(trajectory, window: float = 1.5, coarse_points: int = 9) -> list
             "max_coarse_energy": float(coarse[near].max()),
         })
     return events
+
+
+def brownian_vs_deterministic(params, lp_over_L: float = 1e9, **integrator_options) -> dict:
+    """The Brownian scheme at a tiny noise against the deterministic SBDF2 run, at the same step.
+
+    Both runs start from the initial state of ``params`` (its seed's perturbation)
+    and step at ``params``' step; the Brownian one at ``kT = 1 / lp_over_L``
+    (``integrator_options`` go to its :class:`simulation.stepper.Integrator`).
+    In the small-noise limit the two must agree to the Brownian scheme's
+    (first-order) time-stepping error.
+
+    Returns
+    -------
+    dict
+        ``shape_difference``: the largest node distance (units of L) between the
+        two centrelines, each less its centre of mass, over the saved frames
+        (advection turns an offset in y into a growing one in x, so positions
+        are compared as shapes); ``max_energy`` (brownian, deterministic: the
+        largest bending energy of the saved centrelines, B/L, from
+        :func:`actintrack.shape.bending_energy`); ``min_end_to_end`` (both, units
+        of L); ``resolved_modes`` (of N - 1) and ``steps``.
+    """
+    from dataclasses import replace
+
+    from .run import build_model, initial_state, make_rngs
+
+    det_params = replace(params, lp_over_L=math.inf)
+    model = build_model(det_params)
+    dt, per_output, n_out = det_params.steps()
+    init_rng, noise_rng = make_rngs(params.seed)
+    q0 = initial_state(det_params, model, init_rng)
+    brownian = Integrator(model, dt, 1.0 / lp_over_L, noise=GaussianNoise(noise_rng, params.n_points),
+                          **integrator_options)
+    deterministic = Integrator(model, dt, 0.0)
+    shapes = {"b": [], "d": []}
+    for label, integrator in (("b", brownian), ("d", deterministic)):
+        q = q0.copy()
+        shapes[label].append(model.positions(q))
+        for _ in range(1, n_out):
+            q = integrator.advance(q, per_output)
+            shapes[label].append(model.positions(q))
+    rb, rd = np.array(shapes["b"]), np.array(shapes["d"])
+    centred = lambda rs: np.array([r - center_of_mass(r) for r in rs])  # noqa: E731
+    energy = lambda rs: float(max(bending_energy(r) for r in rs))  # noqa: E731
+    lee = lambda rs: float(np.min(np.hypot(*(rs[:, -1] - rs[:, 0]).T)))  # noqa: E731
+    return {
+        "shape_difference": float(np.max(np.hypot(*(centred(rb) - centred(rd)).transpose(2, 0, 1)))),
+        "max_energy": (energy(rb), energy(rd)),
+        "min_end_to_end": (lee(rb), lee(rd)),
+        "resolved_modes": brownian.resolved_modes,
+        "steps": brownian.steps_taken,
+    }

@@ -39,6 +39,11 @@ __all__ = [
     "bending_noise",
     "advance_brownian",
     "advance_deterministic",
+    "resolved_state",
+    "deterministic_state",
+    "SHAPE_FULL",
+    "SHAPE_RESOLVED",
+    "SHAPE_DETERMINISTIC",
 ]
 
 #: Status codes returned by the compiled steppers.
@@ -516,13 +521,11 @@ def _runaway(q_old, q_new, joint_limit, turn_limit):
 
 
 @njit(cache=True)
-def resolved_state(q, proj, n_points, h):
-    """The shape the step resolves: angles projected by ``proj``, centre of the nodes kept.
+def _with_angles(q, angles, n_points, h):
+    """The state with segment angles ``angles`` whose mean node position is that of ``q``.
 
-    ``proj`` is the orthogonal projector onto the tangent-angle cosine modes
-    whose bending relaxation the step resolves; the first node is moved so
-    that the mean node position is that of ``q`` (the flow is sampled where
-    the filament is).
+    The first node is moved so that the filament stays where ``q`` is (the
+    flow is sampled where the filament is).
     """
     nq = q.shape[0]
     nseg = n_points - 1
@@ -530,23 +533,53 @@ def resolved_state(q, proj, n_points, h):
     shift_x = 0.0
     shift_y = 0.0
     for i in range(nseg):
-        acc = 0.0
-        for j in range(nseg):
-            acc += proj[i, j] * q[2 + j]
-        out[2 + i] = acc
+        out[2 + i] = angles[i]
         # node k sits at x0 + h sum_{i<k} t_i: segment i moves nodes i+1..N-1
         weight = h * (nseg - i) / n_points
-        shift_x += weight * (np.cos(q[2 + i]) - np.cos(acc))
-        shift_y += weight * (np.sin(q[2 + i]) - np.sin(acc))
+        shift_x += weight * (np.cos(q[2 + i]) - np.cos(angles[i]))
+        shift_y += weight * (np.sin(q[2 + i]) - np.sin(angles[i]))
     out[0] = q[0] + shift_x
     out[1] = q[1] + shift_y
     return out
 
 
 @njit(cache=True)
-def advance_brownian(q, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, joint_limit, turn_limit, smooth, proj,
-                     n_points, h, s, weights, c, delta, nonlocal_, mubar, flow):
-    """``n_steps`` modified-backward-Euler steps with the RFD drift; ``(q, steps_done, status)``.
+def resolved_state(q, proj, n_points, h):
+    """The resolved-mode shape: angles projected by ``proj``, centre of the nodes kept.
+
+    ``proj`` is the orthogonal projector onto the tangent-angle cosine modes
+    whose bending relaxation the step resolves.
+    """
+    nseg = n_points - 1
+    angles = np.empty(nseg)
+    for i in range(nseg):
+        acc = 0.0
+        for j in range(nseg):
+            acc += proj[i, j] * q[2 + j]
+        angles[i] = acc
+    return _with_angles(q, angles, n_points, h)
+
+
+@njit(cache=True)
+def deterministic_state(q, thermal, n_points, h):
+    """``q`` without the thermal part ``thermal`` of its unresolved angle modes (centre of the nodes kept)."""
+    nseg = n_points - 1
+    angles = np.empty(nseg)
+    for i in range(nseg):
+        angles[i] = q[2 + i] - thermal[2 + i]
+    return _with_angles(q, angles, n_points, h)
+
+
+#: How a Brownian step chooses the shape on which it evaluates the mobility and the flow force.
+SHAPE_FULL = 0        # the state itself
+SHAPE_RESOLVED = 1    # the resolved cosine modes of the state only
+SHAPE_DETERMINISTIC = 2  # the state less the thermal part of its unresolved modes
+
+
+@njit(cache=True)
+def advance_brownian(q, thermal, increment, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, joint_limit, turn_limit,
+                     shape_mode, proj, n_points, h, s, weights, c, delta, nonlocal_, mubar, flow):
+    """``n_steps`` modified-backward-Euler steps with the RFD drift; ``(q, thermal, increment, steps_done, status)``.
 
     ``drift_factor`` is 1 (0 switches the Ito drift off: only to show that the
     equipartition tests detect a missing drift).
@@ -554,42 +587,71 @@ def advance_brownian(q, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, joint_li
     Each step (see :mod:`simulation.stepper`)::
 
         (R + dt A) dq = -dt A q + dt f_flow + sqrt(2 kT dt) J^T M^{-1/2} W1 + dt sqrt(kT) D^T W2
-        q_new = q + dq + (dt kT / eps) P_+ (R - R_+) P W~,   P = (R + dt A)^{-1},  R_+ = R(q + eps W~)
+        q_new = q + dq + (dt kT / eps) P_+ (R - R_+) P W~,   P = (R + dt A)^{-1},  R_+ = R(S + eps proj W~)
 
-    With ``smooth``, ``R``, ``f_flow`` and the Brownian force are those of the
-    resolved shape ``S(q)`` (:func:`resolved_state`: the angles projected by
-    ``proj`` onto the modes the step resolves), and ``R_+ = R(S(q) + eps proj W~)``.
+    ``R``, ``f_flow`` and the Brownian force are evaluated on the shape ``S``
+    chosen by ``shape_mode``: :data:`SHAPE_FULL` ``S = q`` (and ``R_+ =
+    R(q + eps W~)``); :data:`SHAPE_RESOLVED` the angles projected by ``proj``
+    onto the modes the step resolves (:func:`resolved_state`);
+    :data:`SHAPE_DETERMINISTIC` ``q`` less ``thermal``, the part of its
+    unresolved modes that the noise put there (:func:`deterministic_state`),
+    carried from step to step by the same linear step,
+    ``thermal_new = (I - proj) [P (R thermal + noise terms) + drift]``: the
+    noise-driven part of the unresolved modes; what is left of them is
+    their deterministic response (to the flow, and to the resolved modes).
+    With :data:`SHAPE_DETERMINISTIC` the shape is moreover taken half a
+    step ahead along the previous step's noise-free increment
+    ``increment = P (-dt A S + dt f_flow)`` (zero on the first step): the
+    flow force and mobility at the step's midpoint, which makes the
+    explicit flow term second order (SBDF2 extrapolates the same way); the
+    increment carries no noise, so the mobility still depends on the past
+    only through smooth (deterministic) terms.
 
     ``wt`` holds one or more RFD directions per step (``K (N - 1)`` numbers); the
     drift is their average (K > 1 lowers the estimator's variance).
     """
     nq = n_points + 1
+    nseg = n_points - 1
     amp1 = np.sqrt(2.0 * kT * dt)
     amp2 = dt * np.sqrt(kT)
     scale = drift_factor * dt * kT / eps
+    smooth = shape_mode != SHAPE_FULL
     rhs = np.empty(nq)
+    noise_rhs = np.empty(nq)
     direction = np.zeros(nq)
     q_plus = np.empty(nq)
     q_new = np.empty(nq)
+    thermal = thermal.copy()
+    increment = increment.copy()
+    q_det = q
     for step in range(n_steps):
-        q_res = resolved_state(q, proj, n_points, h) if smooth else q
+        if shape_mode == SHAPE_RESOLVED:
+            q_res = resolved_state(q, proj, n_points, h)
+        elif shape_mode == SHAPE_DETERMINISTIC:
+            q_det = deterministic_state(q, thermal, n_points, h)
+            q_res = q_det.copy()
+            for i in range(nq):
+                q_res[i] += 0.5 * increment[i]
+        else:
+            q_res = q
         big_r, f_flow, f_noise, ok = assemble(q_res, n_points, h, s, weights, c, delta, nonlocal_, mubar, flow,
                                               True, w1[step], True)
         if not ok:
-            return q, step, STATUS_NOT_SPD
+            return q, thermal, increment, step, STATUS_NOT_SPD
         low, ok = cholesky(add_bending(big_r, dt, h))
         if not ok:
-            return q, step, STATUS_NOT_SPD
+            return q, thermal, increment, step, STATUS_NOT_SPD
         a_q = bending_force(q, h)
         d_w = bending_noise(w2[step], h, nq)
         for i in range(nq):
-            rhs[i] = -dt * a_q[i] + dt * f_flow[i] + amp1 * f_noise[i] + amp2 * d_w[i]
+            noise_rhs[i] = amp1 * f_noise[i] + amp2 * d_w[i]
+            rhs[i] = -dt * a_q[i] + dt * f_flow[i] + noise_rhs[i]
         dq = cho_solve(low, rhs)
-        n_dir = wt.shape[1] // (n_points - 1)
+        n_dir = wt.shape[1] // nseg
         corr = np.zeros(nq)
         for kdir in range(n_dir):
             for i in range(nq):
-                direction[i] = 0.0 if i < 2 else wt[step, kdir * (n_points - 1) + i - 2]
+                direction[i] = 0.0 if i < 2 else wt[step, kdir * nseg + i - 2]
             if smooth:
                 # R depends on q only through the resolved angles: move those
                 for i in range(nq):
@@ -605,10 +667,10 @@ def advance_brownian(q, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, joint_li
             r_plus, _f1, _f2, ok = assemble(q_plus, n_points, h, s, weights, c, delta, nonlocal_, mubar, flow,
                                             False, w1[step], False)
             if not ok:
-                return q, step, STATUS_NOT_SPD
+                return q, thermal, increment, step, STATUS_NOT_SPD
             low_plus, ok = cholesky(add_bending(r_plus, dt, h))
             if not ok:
-                return q, step, STATUS_NOT_SPD
+                return q, thermal, increment, step, STATUS_NOT_SPD
             y = cho_solve(low, direction)
             for i in range(nq):
                 r_plus[i, i] = big_r[i, i] - r_plus[i, i]
@@ -623,9 +685,30 @@ def advance_brownian(q, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, joint_li
             q_new[i] = q[i] + dq[i] + scale * corr[i]
         status = _runaway(q, q_new, joint_limit, turn_limit)
         if status != STATUS_OK:
-            return q, step, status
+            return q, thermal, increment, step, status
+        if shape_mode == SHAPE_DETERMINISTIC:
+            # the noise-driven part of the new state: the step is linear in its right-hand
+            # side, q_new = P (R q + dt f_flow + noise terms) + drift, so the old noise-driven
+            # part propagates as P R thermal; keep its unresolved modes
+            carried = _matvec(big_r, thermal)
+            for i in range(nq):
+                carried[i] += noise_rhs[i]
+            moved = cho_solve(low, carried)
+            for i in range(nq):
+                moved[i] += scale * corr[i]
+            for i in range(2, nq):
+                acc = moved[i]
+                for j in range(2, nq):
+                    acc -= proj[i - 2, j - 2] * moved[j]
+                thermal[i] = acc
+            thermal[0] = 0.0
+            thermal[1] = 0.0
+            a_det = bending_force(q_det, h)
+            for i in range(nq):
+                carried[i] = dt * (f_flow[i] - a_det[i])
+            increment = cho_solve(low, carried)
         q = q_new.copy()
-    return q, n_steps, STATUS_OK
+    return q, thermal, increment, n_steps, STATUS_OK
 
 
 @njit(cache=True)

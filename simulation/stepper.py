@@ -74,6 +74,11 @@ MAX_ANGLE_STEP = 0.5 * math.pi
 #: (``lambda_n = (c + 2) ((n + 1/2) pi)^4``, free-free beam, local drag).
 RESOLVED_RATE = 0.1
 
+#: Shapes on which a Brownian step can evaluate the mobility and the flow force (module docstring).
+MOBILITY_SHAPES = ("deterministic", "resolved", "full")
+_SHAPE_CODES = {"deterministic": kernels.SHAPE_DETERMINISTIC, "resolved": kernels.SHAPE_RESOLVED,
+                "full": kernels.SHAPE_FULL}
+
 
 def resolved_projector(n_points: int, c: float, dt: float, rate: float | None):
     """Projector onto the resolved tangent-angle cosine modes, and how many modes it keeps.
@@ -155,10 +160,14 @@ class Integrator:
     """
 
     def __init__(self, model, dt: float, kT: float = 0.0, noise=None, rfd_epsilon: float = RFD_EPSILON,
-                 ito_drift: bool = True, resolved_rate: float | None = RESOLVED_RATE):
+                 ito_drift: bool = True, resolved_rate: float | None = RESOLVED_RATE,
+                 mobility_shape: str = "deterministic"):
+        if mobility_shape not in MOBILITY_SHAPES:
+            raise ValueError(f"mobility_shape must be one of {', '.join(MOBILITY_SHAPES)}, got {mobility_shape!r}")
         self.model = model
         self.resolved_rate = resolved_rate
         self.projector, self.resolved_modes = resolved_projector(model.n_points, model.c, dt, resolved_rate)
+        self.mobility_shape = mobility_shape
         self.ito_drift = bool(ito_drift)
         self.dt = float(dt)
         self.kT = float(kT)
@@ -168,6 +177,12 @@ class Integrator:
         if self.kT > 0 and noise is None:
             raise ValueError("a Brownian integrator needs a noise source")
         self._q_prev = None
+        # the noise-driven part of the unresolved modes (mobility_shape 'deterministic');
+        # zero at the start: the initial shape counts as deterministic
+        self._thermal = np.zeros(model.n_points + 1)
+        # the previous step's noise-free increment (mobility_shape 'deterministic'): the
+        # shape is taken half a step ahead along it
+        self._increment = np.zeros(model.n_points + 1)
         self.steps_taken = 0
         # A Brownian step may legitimately redraw the stiff joint angles from equilibrium
         # (std sqrt(2 h kT) for a change) and turn the filament by rotational diffusion
@@ -181,8 +196,11 @@ class Integrator:
         return self.steps_taken * self.dt
 
     def reset(self):
-        """Forget the previous state (the next deterministic step is backward Euler)."""
+        """Forget the previous state (the next deterministic step is backward Euler; the
+        next Brownian step counts the whole state as deterministic)."""
         self._q_prev = None
+        self._thermal = np.zeros(self.model.n_points + 1)
+        self._increment = np.zeros(self.model.n_points + 1)
 
     def advance(self, q, n_steps: int) -> np.ndarray:
         """Take ``n_steps`` steps from ``q``; raise :class:`SimulationBlowUpError` on failure."""
@@ -195,9 +213,10 @@ class Integrator:
             chunk = min(n_steps - done, 2048)
             if self.kT > 0:
                 w1, w2, wt = (np.ascontiguousarray(w) for w in self.noise.draw(chunk))
-                q_new, steps, status = kernels.advance_brownian(
-                    q, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon, 1.0 if self.ito_drift else 0.0,
-                    self.joint_limit, self.turn_limit, self.resolved_modes < m.n_points - 1, self.projector, *args)
+                q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
+                    q, self._thermal, self._increment, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon,
+                    1.0 if self.ito_drift else 0.0, self.joint_limit, self.turn_limit,
+                    _SHAPE_CODES[self.mobility_shape], self.projector, *args)
                 self._q_prev = None  # the Brownian scheme is one-step
             else:
                 have_prev = self._q_prev is not None
