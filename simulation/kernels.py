@@ -577,12 +577,13 @@ SHAPE_DETERMINISTIC = 2  # the state less the thermal part of its unresolved mod
 
 
 @njit(cache=True)
-def advance_brownian(q, thermal, increment, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, joint_limit, turn_limit,
-                     shape_mode, proj, n_points, h, s, weights, c, delta, nonlocal_, mubar, flow):
+def advance_brownian(q, thermal, increment, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, bending_noise_factor,
+                     joint_limit, turn_limit, shape_mode, proj, n_points, h, s, weights, c, delta, nonlocal_, mubar, flow):
     """``n_steps`` modified-backward-Euler steps with the RFD drift; ``(q, thermal, increment, steps_done, status)``.
 
-    ``drift_factor`` is 1 (0 switches the Ito drift off: only to show that the
-    equipartition tests detect a missing drift).
+    ``drift_factor`` and ``bending_noise_factor`` are 1 (0 switches the Ito
+    drift, or the extra bending noise ``dt sqrt(kT) D^T W2``, off: only to show
+    that the equipartition tests detect either missing).
 
     Each step (see :mod:`simulation.stepper`)::
 
@@ -613,7 +614,7 @@ def advance_brownian(q, thermal, increment, n_steps, dt, kT, w1, w2, wt, eps, dr
     nq = n_points + 1
     nseg = n_points - 1
     amp1 = np.sqrt(2.0 * kT * dt)
-    amp2 = dt * np.sqrt(kT)
+    amp2 = bending_noise_factor * dt * np.sqrt(kT)
     scale = drift_factor * dt * kT / eps
     smooth = shape_mode != SHAPE_FULL
     rhs = np.empty(nq)

@@ -155,13 +155,23 @@ class Integrator:
         Keep True; False drops the Ito drift (only to show that the
         equilibrium tests detect its absence).
     resolved_rate : float or None
-        Brownian steps take the mobility on the shape of the modes with
-        ``dt lambda_n <=`` this (module docstring); None: on the full shape.
+        Modes with ``dt lambda_n <=`` this are resolved by a Brownian step
+        (module docstring); None: every mode.
+    mobility_shape : {'deterministic', 'resolved', 'full'}
+        The shape on which a Brownian step evaluates the mobility and the flow
+        force: the state less the noise-driven part of its unresolved modes,
+        half a step ahead (default; module docstring); the resolved modes only
+        (the scheme before, smooths folds in flow); the state itself (biased
+        equilibrium at steps above the grid time). Kept for the benchmarks.
+    exact_bending_noise : bool
+        Keep True; False drops the extra noise ``dt sqrt(kT) D^T W2`` that makes
+        the step sample the stiff modes exactly (only to show that the
+        large-step equipartition tests detect its absence).
     """
 
     def __init__(self, model, dt: float, kT: float = 0.0, noise=None, rfd_epsilon: float = RFD_EPSILON,
                  ito_drift: bool = True, resolved_rate: float | None = RESOLVED_RATE,
-                 mobility_shape: str = "deterministic"):
+                 mobility_shape: str = "deterministic", exact_bending_noise: bool = True):
         if mobility_shape not in MOBILITY_SHAPES:
             raise ValueError(f"mobility_shape must be one of {', '.join(MOBILITY_SHAPES)}, got {mobility_shape!r}")
         self.model = model
@@ -169,6 +179,7 @@ class Integrator:
         self.projector, self.resolved_modes = resolved_projector(model.n_points, model.c, dt, resolved_rate)
         self.mobility_shape = mobility_shape
         self.ito_drift = bool(ito_drift)
+        self.exact_bending_noise = bool(exact_bending_noise)
         self.dt = float(dt)
         self.kT = float(kT)
         self.noise = noise
@@ -215,7 +226,7 @@ class Integrator:
                 w1, w2, wt = (np.ascontiguousarray(w) for w in self.noise.draw(chunk))
                 q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
                     q, self._thermal, self._increment, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon,
-                    1.0 if self.ito_drift else 0.0, self.joint_limit, self.turn_limit,
+                    1.0 if self.ito_drift else 0.0, 1.0 if self.exact_bending_noise else 0.0, self.joint_limit, self.turn_limit,
                     _SHAPE_CODES[self.mobility_shape], self.projector, *args)
                 self._q_prev = None  # the Brownian scheme is one-step
             else:

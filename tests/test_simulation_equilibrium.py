@@ -68,6 +68,12 @@ def _assert_equipartition(m):
     assert np.all(np.abs(z["correlation"]) < 3), (m.correlation, m.correlation_exact)
 
 
+# At dt lambda_1 = 0.5 the step resolves no bending mode (only the mean angle: the
+# mobility is that of the straight filament at the mean angle, and the Ito drift
+# vanishes), so these check the sampling at large steps: the extra bending noise
+# dt sqrt(kT) D^T W2 that makes the stiff modes exact. Without it they fail
+# (exact_bending_noise=False: a_2..a_4 under-sampled, z = -65 to -1000); the Ito
+# drift is checked at dt lambda_1 = 1e-2 below.
 def test_equipartition_local_fast():
     # dt = 0.5/lambda_1 (about 6000 grid bending times), 3e4 steps: SE of a_1^2 about 2 %
     m = measure_equilibrium(32, C, "local", 1.0, 0.5 / LAMBDA_1, 30000, 2, seed=3)
@@ -79,14 +85,25 @@ def test_equipartition_nonlocal_fast():
     _assert_equipartition(m)
 
 
-def test_missing_ito_drift_is_detected():
-    # the same check without the drift term must fail: at dt = 1e-2/lambda_1 a_1 comes out
-    # ~40 % high and <R^2> low (z ~ 4-5 at this length); this is what shows the check has
-    # teeth. (At dt ~ 1/lambda_1 the step resolves no bending mode, the mobility is that of
-    # the straight filament, and the drift hardly matters: no test there.)
-    m = measure_equilibrium(32, C, "local", 1.0, 1e-2 / LAMBDA_1, 60000, 5, seed=3, ito_drift=False)
-    z = m.z_scores()
-    assert max(abs(z["modes"][0]), abs(z["msd"])) > 3
+def _ito_drift_check(mobility, seed):
+    # dt = 1e-2/lambda_1 resolves two bending modes (dt lambda_n <= 0.1 for n <= 2), whose
+    # mobility changes with the shape: with the drift the statistics pass (measured |z| <= 1.3);
+    # without it a_1^2 comes out high and <R^2> low by 4-4.6 standard errors (measured, seeds
+    # 3 / 4: a_1 z = 4.0 / 4.5, <R^2> z = -4.3 / -4.6 local / non-local), beyond the 3 SE of
+    # the equipartition check. Both runs use the same noise.
+    args = (32, C, mobility, 1.0, 1e-2 / LAMBDA_1, 60000, 5)
+    _assert_equipartition(measure_equilibrium(*args, seed=seed))
+    z = measure_equilibrium(*args, seed=seed, ito_drift=False).z_scores()
+    assert max(abs(z["modes"][0]), abs(z["msd"])) > 3, z
+
+
+def test_ito_drift_local():
+    _ito_drift_check("local", 3)
+
+
+@pytest.mark.slow
+def test_ito_drift_nonlocal():
+    _ito_drift_check("nonlocal", 4)
 
 
 @pytest.mark.slow
@@ -94,7 +111,12 @@ def test_missing_ito_drift_is_detected():
 @pytest.mark.parametrize("mobility", ["local", "nonlocal"])
 @pytest.mark.parametrize("dt_lambda", [0.02, 0.2, 1.0])
 def test_equipartition_sweep(n_points, mobility, dt_lambda):
-    # about 3000/dt_lambda slowest relaxation times... capped at 4e4 steps
+    # about 3000/dt_lambda slowest relaxation times... capped at 4e4 steps. At these steps
+    # the step resolves one bending mode (0.02) or none (0.2, 1): what this checks is the
+    # sampling at large steps, not the Ito drift (the rows pass without it, measured at
+    # N = 32, local: |z| <= 1.8; the drift is checked at 1e-2 above). Without the extra
+    # bending noise the rows at 0.2 and 1 fail by far (N = 32, local: a_1 z = -4 / -19,
+    # a_4 z = -616 / -1041).
     steps = min(40000, int(3000 / dt_lambda))
     every = max(1, int(round(0.25 / dt_lambda)))
     m = measure_equilibrium(n_points, C, mobility, 1.0, dt_lambda / LAMBDA_1, steps, every, seed=3)
