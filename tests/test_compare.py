@@ -288,18 +288,22 @@ def test_tables_in_pixels_or_without_columns_are_refused():
 
 # ---------------------------------------------------------------- command line
 def test_cli_compares_two_tables_and_prints_json(tmp_path, capsys):
-    frames_a, lines_a = _sim_tables(61, duration=10.0)
-    frames_b, lines_b = _sim_tables(62, duration=14.0)
-    frames_a.to_csv(tmp_path / "a_frames.csv", index=False)
-    lines_a.to_csv(tmp_path / "a_centerlines.csv", index=False)
-    frames_b.to_csv(tmp_path / "b_frames.csv", index=False)
-    lines_b.to_csv(tmp_path / "b_centerlines.csv", index=False)
-    rc = main(["compare", str(tmp_path / "a_frames.csv"), str(tmp_path / "b_frames.csv"), "--out",
+    # the reference and four members are seeds of the same model (mubar/c = 800, local drag,
+    # 14 strain units through one C turn), so the right verdict is "agree": the calibration in
+    # pipelines.compare saw 24 of 24 such runs score at most 2.6 against 4 seeds (threshold 3).
+    # (With a single member there is no spread and the measurement floor alone is the unit:
+    # two seeds then "disagree", which is what that verdict means, not a judgement of the model.)
+    seeds = {"a": 61, "b": 62, "c": 63, "d": 64, "e": 65}
+    for label, seed in seeds.items():
+        frames, lines = _sim_tables(seed, duration=14.0)
+        frames.to_csv(tmp_path / f"{label}_frames.csv", index=False)
+        lines.to_csv(tmp_path / f"{label}_centerlines.csv", index=False)
+    rc = main(["compare", *(str(tmp_path / f"{label}_frames.csv") for label in seeds), "--out",
                str(tmp_path / "out"), "--json", "--no-pdf"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["verdict"] in ("agree", "disagree", "inconclusive")
-    assert summary["reference"] == "a" and summary["members"] == ["b"]
+    assert summary["verdict"] == "agree", summary["verdict_line"]
+    assert summary["reference"] == "a" and summary["members"] == ["b", "c", "d", "e"]
     assert set(summary["scores"]) == {"omega", "chi_rad", "energy", "lee"}
     html = (tmp_path / "out" / "report.html").read_text()
     assert "data:image/png;base64," in html and 'id="snapshots"' in html  # centrelines found beside the tables

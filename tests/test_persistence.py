@@ -131,6 +131,30 @@ def test_thermal_modes_of_sampled_chains_carry_the_chord_factor():
     k = n * np.pi / length
     h = k * 0.25 / 2
     np.testing.assert_allclose((a**2).mean(axis=0), (np.sin(h) / h) ** 4 / (lp * k**2), rtol=0.06)
+    # and the thermal column of the estimator's variance model is that factor
+    _, thermal, _, _ = persistence._design(length, 0.25, n, points_on_curve=True)
+    np.testing.assert_allclose((a**2).mean(axis=0), thermal / lp, rtol=0.06)
+
+
+def test_floor_model_of_the_estimator_matches_monte_carlo_of_noisy_straight_rods():
+    # The noise floor the estimator fits (persistence._design's end and interior columns,
+    # combined by _floor_columns), against pure-noise modes measured the estimator's way
+    # (persistence._measure: coarse length, resampling, tangent modes): straight rods with
+    # independent errors eps = 0.03 um in x and y. "white" has one parameter, eps^2; "ends"
+    # with A = 4 eps^2, S = eps^2 ds must give the same. 4000 rods: relative SE 2.2 % per
+    # mode; 8 % allowed (measured within 5 %); modes n <= N/4 (small-angle noise).
+    rng = np.random.default_rng(1)
+    length, n_points, eps, n_modes = 10.0, 41, 0.03, 10
+    rod = np.column_stack([np.linspace(0, length, n_points), np.zeros(n_points)])
+    noisy = rod + rng.normal(0, eps, (4000, n_points, 2))
+    params = PersistenceParams(max_mode=n_modes)
+    measured = persistence._measure(persistence._Track(0, list(range(len(noisy))), list(noisy)), params)
+    rows = persistence._mode_rows(measured, params)
+    observed = (measured.amplitudes**2).mean(axis=0)
+    white = eps**2 * persistence._floor_columns(rows, "white")[:, 0]
+    np.testing.assert_allclose(observed, white, rtol=0.08)
+    ends = persistence._floor_columns(rows, "ends") @ np.array([4 * eps**2, eps**2 * measured.spacing_um])
+    np.testing.assert_allclose(observed, ends, rtol=0.08)
 
 
 def test_autocorrelation_times_of_ar1_series():
@@ -162,9 +186,13 @@ def test_recovers_lp_from_noisy_independent_shapes(length, lp):
     rng = np.random.default_rng(10 + int(length))
     r = chains(150, length, lp, rng, eps=0.03)
     result = estimate_persistence(list(r), min_half_wavelength_um=0.5)
-    lo, hi = result.lp_ci95_um
-    assert lo < result.lp_um < hi
+    # Against the truth: lp within 3.5 reported SE (measured: +0.56 SE at L = 10, lp = 17;
+    # -2.37 SE at L = 14, lp = 6, where the truth lies just outside the 95 % interval, as
+    # 1 seed in 20 does) and within 15 %. The interval is checked through the SE: its
+    # width is 2 x 1.96 SE (a chi2 interval, so only to about 10 %; measured 1.00 / 1.00).
     assert within(result, lp)
+    lo, hi = result.lp_ci95_um
+    assert hi - lo == pytest.approx(2 * 1.96 * result.lp_se_um, rel=0.1)
     assert result.lp_um == pytest.approx(lp, rel=0.15)
     assert result.lp_se_um == pytest.approx(result.lp_um * 0.05, rel=0.5)
     assert result.lp_tangent_um == pytest.approx(lp, rel=0.25)
@@ -438,7 +466,6 @@ def test_rendered_movie_one_seed(tmp_path):
     # The issue's case L = 10 um, lp = 17 um, 150 independent frames through render + process:
     # lp within 15 % and 3.5 SE (the slow test runs the issue's criterion, interval holding the
     # truth in >= 9 of 10 seeds, for both cases).
-    pytest.importorskip("actintrack.centerline")
     table, _ = _render_and_trace(tmp_path, 10.0, 17.0, seed=0)
     assert table["frame"].nunique() >= 140
     result = estimate_persistence(table)
@@ -462,7 +489,8 @@ def test_rendered_movies_ten_seeds_slow(tmp_path, length, lp):
 # ------------------------------------------------------------- simulations
 def _simulated(length, lp, seed, duration=0.05, n_out=500):
     """Centrelines of a Brownian simulation without flow, from thermal equilibrium."""
-    simulation = pytest.importorskip("simulation")
+    import simulation  # a plain import: a broken package fails here rather than skipping
+
     params = simulation.SimulationParams(mubar=0.0, lp_over_L=lp / length, n_points=64, duration=duration,
                                          output_interval=duration / n_out, seed=seed,
                                          initial_equilibrium=True, length_um=length)
