@@ -6,10 +6,14 @@ Model (dimensionless: lengths in L, time in 8 pi mu L^4 / B, forces in B / L^2):
   :mod:`simulation.kernels`), so the N - 1 segments keep their length h exactly;
 - bending energy ``E(q) = sum_m (theta_{m+1} - theta_m)^2 / (2h) = q^T A q / 2``,
   the discrete ``(1/2) int kappa^2 ds`` (exactly quadratic in ``q``: ``A`` is constant);
-- node velocities ``u = U0(r) - M F`` for node forces ``F`` (the forces the
-  filament exerts on the fluid, i.e. ``+dE/dr``: this is the sign that makes
-  bending dissipative, see the "sign trap" in the notes), with ``M`` the
-  trapezoid-rule discretisation of ``Lambda + K`` (slender-body theory, c > 0);
+- node velocities ``u = U0(r) - M F`` for node forces ``F = +dE/dr`` (plus the
+  tension's), with ``M`` the trapezoid-rule discretisation of ``Lambda + K``
+  (slender-body theory, c > 0), positive definite. ``F`` is the force the
+  fluid exerts on the filament: the drag ``-M^{-1} (u - U0)``, which balances
+  the elastic force ``-dE/dr`` on each (massless) element; the filament
+  exerts ``-F`` (its elastic force) on the fluid, the force whose Stokeslets
+  give ``u - U0 = M (-F)``. This is the sign that makes bending dissipative
+  (the "sign trap" in the notes);
 - constrained dynamics in ``q``: ``R dq/dt = -A q + J^T M^{-1} U0 (+ noise)``,
   ``R = J^T M^{-1} J``; the tension is the Lagrange multiplier eliminated by
   working in ``q``.

@@ -32,10 +32,15 @@ __all__ = [
 BETA_1 = 4.730040744862704
 
 #: Automatic step with a flow and no noise: this fraction of 1 / (mubar ||A||).
-#: The deterministic scheme is second order; at this step max E and turn times
-#: agree with a 10x smaller step to well under 1 % (see tests/test_simulation_convergence.py).
+#: The deterministic scheme is second order; at this step max E and min L_ee of a
+#: buckling run are within 1e-3 of those at half the step (tests/test_simulation_physics.py,
+#: ``test_convergence_in_dt_is_second_order``; the 10x-smaller-step comparison without
+#: noise is printed by benchmarks/bench_simulation.py).
 AUTO_DT_FLOW_DETERMINISTIC = 0.01
-#: Automatic step with a flow and noise (first-order scheme): this fraction of 1 / (mubar ||A||).
+#: Automatic step with a flow and noise (first order in the noise; the flow term is
+#: taken at the step's midpoint): this fraction of 1 / (mubar ||A||). At a vanishing
+#: noise the Brownian scheme then follows SBDF2 at the same step to <= 0.003 L in
+#: shape and 0.6 % in max E at mubar/c = 1e2..1e6 (tests/test_brownian_flow.py).
 AUTO_DT_FLOW_BROWNIAN = 0.005
 #: Upper bound on any automatic step: this fraction of the slowest bending relaxation
 #: time 1 / ((c + 2) BETA_1**4), so the first bending mode is resolved even without flow.

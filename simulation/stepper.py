@@ -30,19 +30,33 @@ difference (RFD) drift::
   where a Fixman midpoint fails when ``dt`` is far above the grid time.
 
 - The mobility (and with it ``R``, the flow force and the Brownian force) is
-  that of the **resolved shape** ``S(q)``: the tangent angle projected onto
-  the cosine modes whose bending relaxation the step resolves,
-  ``dt lambda_n <= RESOLVED_RATE`` (all modes when ``dt`` is below the grid's
-  bending time; the unresolved ones are redrawn from their equilibrium every
-  step anyway). Any positive mobility field leaves ``exp(-E / kT)`` the
-  equilibrium of the continuous dynamics, so this changes no equilibrium
-  property; what it removes is a bias of the discrete step: with the
-  mobility of the full shape, the unresolved modes, which jump by their
-  whole thermal amplitude every step, change the mobility within the step,
-  and the step over-sampled the shape fluctuations (at N = 32, L/lp = 1,
-  ``dt lambda_1 = 1e-4``: <E> +3.8 %, a_1^2 +48 %, a_2^2 +16 %; see
-  ``benchmarks/bench_equilibrium_bias.py``). The flow force of the resolved
-  shape keeps a uniform flow a pure translation.
+  evaluated on the **deterministic shape** ``S``: the state less the
+  noise-driven part of its *unresolved* tangent-angle cosine modes (those
+  with ``dt lambda_n > RESOLVED_RATE``, ``lambda_n = (c + 2) ((n + 1/2) pi)^4``;
+  none when ``dt`` is below the grid's bending time), taken half a step
+  ahead along the previous step's noise-free increment. The step is linear
+  in its right-hand side, so the noise-driven part is carried exactly by
+  the same step, ``x' = (I - Pi) [P (R x + noise terms) + drift]`` (``Pi``
+  the projector onto the resolved modes); what is left of the unresolved
+  modes is their deterministic response (a fold in flow, the coupling to
+  the resolved modes). Why not the full state: the unresolved modes are
+  redrawn from their equilibrium every step, and with the mobility of the
+  full shape their jumps changed the mobility within a step, which
+  over-sampled the shape fluctuations (N = 32, L/lp = 1,
+  ``dt lambda_1 = 1e-4``: <E> +3.8 %, a_1^2 +48 %, a_2^2 +16 %). Why not the
+  resolved modes alone (the scheme before, ``mobility_shape="resolved"``):
+  that also removed the deterministic part of those modes, smoothing the
+  flow force and drag of folds (at a vanishing noise, N = 32, mubar/c = 1e6:
+  0.096 L from SBDF2 in shape, min L_ee 0.014 L short). Why half a step
+  ahead: the flow force at the start of the step is first order (the weak C
+  buckle at mubar/c = 1e3: max E 1.3 % low against SBDF2); along the
+  noise-free increment it is at the midpoint, and the mobility still
+  depends on the past only through smooth terms. Any positive mobility
+  field keeps ``exp(-E / kT)`` the equilibrium of the continuous dynamics;
+  the measured bias of the discrete step is in
+  ``benchmarks/bench_equilibrium_bias.py``. In the small-noise limit the
+  step becomes backward Euler in bending with the flow at the midpoint
+  and follows SBDF2 (``tests/test_brownian_flow.py``).
 
 So the stiff grid modes are sampled from their exact conditional equilibrium
 whatever ``dt``, and the slow modes get the drift right; equipartition at
@@ -69,9 +83,10 @@ RFD_EPSILON = 1e-6
 #: A step that turns any segment by more than this (radians) is a blow-up.
 MAX_ANGLE_STEP = 0.5 * math.pi
 
-#: Brownian steps evaluate the mobility on the shape made of the tangent-angle
-#: modes whose bending relaxation the step resolves, ``dt lambda_n <= RESOLVED_RATE``
-#: (``lambda_n = (c + 2) ((n + 1/2) pi)^4``, free-free beam, local drag).
+#: A Brownian step resolves the tangent-angle modes with ``dt lambda_n <= RESOLVED_RATE``
+#: (``lambda_n = (c + 2) ((n + 1/2) pi)^4``, free-free beam, local drag); the
+#: noise-driven part of the others is left out of the shape on which it evaluates
+#: the mobility and the flow force.
 RESOLVED_RATE = 0.1
 
 #: Shapes on which a Brownian step can evaluate the mobility and the flow force (module docstring).
