@@ -27,19 +27,33 @@ def _events(mu_over_c, lp_over_l=2.0, strain=300.0, n_points=32, seed=1, c=C, mo
     return {key: np.array([e[key] for e in events]) for key in events[0]}
 
 
+#: One boundary between a flip and a U turn: the principal axis makes more than 60 degrees
+#: with the flow when the end-to-end vector is vertical in a flip (tumble or C: ~90 degrees,
+#: the whole filament is across the flow), less in a U turn (the arms stay along the flow
+#: while the fold travels). Measured (seed 1, the runs below): flips 1.22-1.57 rad, U turns
+#: 0.04-0.82 rad; pi/3 = 1.05 leaves 0.17 and 0.23 rad either side.
+FLIP_CHI = np.pi / 3
+
+
 def _tumbles(ev):
     # the whole filament turns: |chi| is near pi/2 when the end-to-end vector is vertical
-    return np.all(ev["chi_at_passage"] > 1.2)
+    return np.all(ev["chi_at_passage"] > FLIP_CHI)
 
 
 def _u_turns(ev, chi_limit):
-    # chi never leaves (-chi_limit, chi_limit) around a turn, while the filament folds
+    # chi never leaves (-chi_limit, chi_limit) around a turn, while the filament folds:
+    # L_ee/L below 0.3 in the median turn, far below any thermal shape at lp/L = 2 (the
+    # 1e-4 quantile of L_ee/L in equilibrium is 0.64)
     return np.all(ev["max_abs_chi"] < chi_limit) and np.median(ev["min_end_to_end"]) < 0.3
 
 
 @pytest.mark.slow
 def test_tumbling_at_mubar_over_c_100():
-    # measured: 32 turns, median min L_ee/L 0.85, median min omega 0.75 (thermal at lp/L = 2)
+    # measured (seed 1): 30 turns, median min L_ee/L 0.84, median min omega 0.74. Thermal
+    # shapes at lp/L = 2: L_ee/L has its 1 % / 0.1 % quantiles at 0.83 / 0.73 (N = 64, exact
+    # samples), and a turn's 3-strain window holds ~15 independent shapes (the slowest mode
+    # relaxes in 0.18 strain units), so the median turn's minimum is thermal at ~0.86: the
+    # median above 0.8 (below the 1 % quantile only for a buckle) says "no buckling".
     ev = _events(100.0)
     assert _tumbles(ev)
     assert np.median(ev["min_end_to_end"]) > 0.8 and np.median(ev["min_omega"]) > 0.6
@@ -47,24 +61,27 @@ def test_tumbling_at_mubar_over_c_100():
 
 @pytest.mark.slow
 def test_c_buckling_at_mubar_over_c_600():
-    # measured: 18 turns, chi reaches pi/2 in all, median min L_ee/L 0.61, median min omega 0.35
+    # measured (seed 1): 18 turns, max|chi| 1.41-1.57, median min L_ee/L 0.63, median min
+    # omega 0.39. The median turn below 0.7 is below the 0.1 % thermal quantile of L_ee/L at
+    # lp/L = 2 (0.73): the typical turn is a buckle, not a thermal shape.
     ev = _events(600.0)
     assert _tumbles(ev)
     assert np.median(ev["min_end_to_end"]) < 0.7 and np.median(ev["min_omega"]) < 0.5
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mu_over_c, chi_limit", [(1e4, 0.9), (1e5, 0.5)])
+@pytest.mark.parametrize("mu_over_c, chi_limit", [(1e4, FLIP_CHI), (1e5, 0.5)])
 def test_u_turns_at_high_mubar(mu_over_c, chi_limit):
-    # measured: 1e4: 10 turns, max|chi| 0.39-0.85 (median 0.62), median min L_ee 0.17;
-    #           1e5:  8 turns, max|chi| 0.06-0.26, median min L_ee 0.09 (before the resolved-shape
-    #           mobility; it passes with the same margins)
+    # measured (seed 1, deterministic-shape mobility): 1e4: 10 turns, max|chi| 0.39-0.86
+    # (median 0.63), chi at the passage <= 0.82, median min L_ee/L 0.18; 1e5: 8 turns, max|chi|
+    # 0.05-0.28, median min L_ee/L 0.07. At 1e4, near the C/U boundary, chi swings up to the
+    # flip boundary FLIP_CHI; at 1e5 the arms stay within 0.5 rad (1.8x the largest measured).
     # (seeds 1-3 at 1e4: 30 turns, 27 of them U turns with max|chi| 0.38-0.85, median 0.54,
     # all reached while folded (L_ee/L < 0.5); 3 are whole flips, delta chi ~ pi, min L_ee/L
     # 0.3-0.45: near the C/U boundary noise mixes the two, as the paper says; seed 1 has none)
     ev = _events(mu_over_c)
     assert _u_turns(ev, chi_limit)
-    assert np.all(ev["chi_at_passage"] < 0.9)  # never a tumble
+    assert np.all(ev["chi_at_passage"] < FLIP_CHI)  # never a flip
 
 
 def test_u_turns_fast():
@@ -94,15 +111,51 @@ def test_movie_1_tumble():
     assert np.median(ev["min_end_to_end"]) > 0.85
 
 
+def _thermal_quantiles(lp_over_l, n_points, q, samples=400_000, seed=0):
+    """Quantiles ``q`` of L_ee/L in thermal equilibrium (exact samples of the discrete chain)."""
+    rng = np.random.default_rng(seed)
+    h = 1.0 / (n_points - 1)
+    lee = []
+    for _ in range(samples // 50_000):  # in blocks, to keep the memory small
+        increments = rng.normal(0.0, np.sqrt(h / lp_over_l), (50_000, n_points - 2))
+        theta = np.concatenate([np.zeros((50_000, 1)), np.cumsum(increments, axis=1)], axis=1)
+        lee.append(h * np.hypot(np.cos(theta).sum(axis=1), np.sin(theta).sum(axis=1)))
+    return np.quantile(np.concatenate(lee), q)
+
+
+def test_thermal_quantiles_of_the_end_to_end_distance():
+    # the sampler against the exact <R^2> (discrete chain) and the known rod limit
+    from simulation.equilibrium import end_to_end_msd_discrete
+
+    rng = np.random.default_rng(1)
+    h = 1.0 / 63
+    theta = np.concatenate([np.zeros((20000, 1)), np.cumsum(rng.normal(0, np.sqrt(h / 2.9), (20000, 62)), 1)], 1)
+    r2 = (h * np.hypot(np.cos(theta).sum(1), np.sin(theta).sum(1))) ** 2
+    assert r2.mean() == pytest.approx(end_to_end_msd_discrete(2.9, 64), abs=4 * r2.std() / np.sqrt(len(r2)))
+    lo, mid = _thermal_quantiles(2.9, 64, [1e-3, 0.5])
+    assert 0.78 < lo < 0.84 and 0.97 < mid < 0.99  # measured 0.811, 0.980
+
+
 @pytest.mark.slow
 def test_movie_2_c_buckle():
     # lp/L = 2.9, mubar = 3.9e3 (L = 5.9 um, c = 12.2: mubar/c = 320, just above the non-local
-    # threshold ~285 and below the local-drag one ~340): tumbles, and a C buckle as bent as
-    # the median one at mubar/c = 600 (min L_ee/L < 0.6) occurs. Measured (seed 1, 200
-    # strain units): 9 turns, min L_ee/L 0.57 in one, 0.77-0.92 in the others.
-    p, ev = _movie(2.9, 3.9e3, 200.0)
-    assert _tumbles(ev)
-    assert ev["min_end_to_end"].min() < 0.6 and ev["min_omega"].min() < 0.4
+    # threshold ~285 and below the local-drag one ~340): tumbles, and turns bend beyond what
+    # thermal shapes do. Threshold from theory: the 1e-3 quantile of L_ee/L in equilibrium at
+    # lp/L = 2.9 (0.81, exact samples). The slowest bending mode relaxes in mubar / lambda_1 =
+    # 0.57 strain units, so a turn's 3-strain window holds ~5 independent thermal shapes: a
+    # turn of thermal shapes alone goes below the quantile with probability ~0.5 %, and 3 or
+    # more of ~20 turns with probability ~1e-4. Near the threshold one run need not buckle
+    # strongly (seed 2's deepest turn is 0.77, above the 1e-4 quantile 0.75), hence two seeds.
+    # Measured (200 strain units): seed 1: 9 turns, min L_ee/L 0.59, 0.81, then 0.86-0.94;
+    # seed 2: 11 turns, 0.77, 0.78, 0.78, then 0.85-0.95.
+    deep, turns = 0, 0
+    level = _thermal_quantiles(2.9, 64, 1e-3)
+    for seed in (1, 2):
+        p, ev = _movie(2.9, 3.9e3, 200.0, seed=seed)
+        assert _tumbles(ev)
+        deep += int(np.sum(ev["min_end_to_end"] < level))
+        turns += len(ev["min_end_to_end"])
+    assert deep >= 3, (deep, turns, level)
 
 
 @pytest.mark.slow
