@@ -76,7 +76,7 @@ def test_u_turns_at_high_mubar(mu_over_c, chi_limit):
     # (median 0.63), chi at the passage <= 0.82, median min L_ee/L 0.18; 1e5: 8 turns, max|chi|
     # 0.05-0.28, median min L_ee/L 0.07. At 1e4, near the C/U boundary, chi swings up to the
     # flip boundary FLIP_CHI; at 1e5 the arms stay within 0.5 rad (1.8x the largest measured).
-    # (seeds 1-3 at 1e4: 30 turns, 27 of them U turns with max|chi| 0.38-0.85, median 0.54,
+    # (with the resolved-shape scheme before, seeds 1-3 at 1e4: 30 turns, 27 of them U turns with max|chi| 0.38-0.85, median 0.54,
     # all reached while folded (L_ee/L < 0.5); 3 are whole flips, delta chi ~ pi, min L_ee/L
     # 0.3-0.45: near the C/U boundary noise mixes the two, as the paper says; seed 1 has none)
     ev = _events(mu_over_c)
@@ -105,7 +105,10 @@ def _movie(lp_over_l, mubar, strain, seed=1, n_points=64):
 @pytest.mark.slow
 def test_movie_1_tumble():
     # lp/L = 3.75, mubar = 2.9e3 (L = 4.5 um, c = 11.7: mubar/c = 248, below the threshold).
-    # Measured (seed 1, 200 strain units): 9 turns, median min L_ee/L 0.93 (one at 0.68)
+    # Measured (seed 1, 200 strain units): 9 turns, median min L_ee/L 0.93 (one at 0.69).
+    # A tumble is thermal bending only: the median turn's minimum above the 1e-3 quantile of
+    # L_ee/L in equilibrium at lp/L = 3.75 (0.85, exact samples, N = 64; thermal shapes put
+    # the median turn's minimum, over ~7 independent shapes in its window, near 0.95).
     p, ev = _movie(3.75, 2.9e3, 200.0)
     assert _tumbles(ev)
     assert np.median(ev["min_end_to_end"]) > 0.85
