@@ -76,9 +76,10 @@ def test_u_turns_at_high_mubar(mu_over_c, chi_limit):
     # (median 0.63), chi at the passage <= 0.82, median min L_ee/L 0.18; 1e5: 8 turns, max|chi|
     # 0.05-0.28, median min L_ee/L 0.07. At 1e4, near the C/U boundary, chi swings up to the
     # flip boundary FLIP_CHI; at 1e5 the arms stay within 0.5 rad (1.8x the largest measured).
-    # (with the resolved-shape scheme before, seeds 1-3 at 1e4: 30 turns, 27 of them U turns with max|chi| 0.38-0.85, median 0.54,
-    # all reached while folded (L_ee/L < 0.5); 3 are whole flips, delta chi ~ pi, min L_ee/L
-    # 0.3-0.45: near the C/U boundary noise mixes the two, as the paper says; seed 1 has none)
+    # (with the resolved-shape scheme before, seeds 1-3 at 1e4: 30 turns, 27 of them U turns
+    # with max|chi| 0.38-0.85, median 0.54, all reached while folded (L_ee/L < 0.5); 3 are
+    # whole flips, delta chi ~ pi, min L_ee/L 0.3-0.45: near the C/U boundary noise mixes
+    # the two, as the paper says; seed 1 has none)
     ev = _events(mu_over_c)
     assert _u_turns(ev, chi_limit)
     assert np.all(ev["chi_at_passage"] < FLIP_CHI)  # never a flip
