@@ -12,13 +12,17 @@ slowest bending rate). Flow runs use ``0.005 / mubar``, which is
 ``dt lambda_1 = 2.8 / (mubar/c)`` at c = 15: 3e-3 at mubar/c = 1e3, 3e-4 at 1e4,
 2e-5 for the paper's U-turn movie.
 
-By default the Brownian step evaluates the mobility on the resolved shape
-(``simulation.stepper.RESOLVED_RATE``); ``--full-shape-mobility`` repeats the
-table with the mobility of the full shape, the scheme that was biased.
+By default the Brownian step evaluates the mobility on the deterministic
+shape (``simulation.stepper``: the state less the noise-driven part of its
+unresolved modes, ``RESOLVED_RATE``); ``--resolved-shape-mobility`` repeats the
+table with the resolved modes only (the scheme before, which smoothed folds
+in flow) and ``--full-shape-mobility`` with the full shape (the scheme that
+was biased here).
 
 Run:  python benchmarks/bench_equilibrium_bias.py            (about 15 minutes)
       python benchmarks/bench_equilibrium_bias.py --quick    (L/lp = 1 only)
       python benchmarks/bench_equilibrium_bias.py --n 32 --quick --full-shape-mobility
+      python benchmarks/bench_equilibrium_bias.py --quick --dt 1e-3 1e-2   (chosen rows)
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ from simulation.stepper import RESOLVED_RATE  # noqa: E402
 C = 15.0
 LAMBDA_1 = (C + 2.0) * BETA_1**4
 SEEDS = (1, 2, 3)
-#: steps per run for each dt lambda_1 (other values given with --dt: 3e5): ~300 slowest relaxation times or more (150 at 1e-4,
+#: steps per run for each dt lambda_1 (other values given with --dt: 3e5):
+#: ~300 slowest relaxation times or more (150 at 1e-4,
 #: where the a_1 figure is correspondingly less certain)
 STEPS = {1e-4: 1_500_000, 1e-3: 600_000, 1e-2: 300_000, 1e-1: 100_000, 1.0: 30_000}
 

@@ -578,7 +578,8 @@ SHAPE_DETERMINISTIC = 2  # the state less the thermal part of its unresolved mod
 
 @njit(cache=True)
 def advance_brownian(q, thermal, increment, n_steps, dt, kT, w1, w2, wt, eps, drift_factor, bending_noise_factor,
-                     joint_limit, turn_limit, shape_mode, proj, n_points, h, s, weights, c, delta, nonlocal_, mubar, flow):
+                     joint_limit, turn_limit, shape_mode, proj,
+                     n_points, h, s, weights, c, delta, nonlocal_, mubar, flow):
     """``n_steps`` modified-backward-Euler steps with the RFD drift; ``(q, thermal, increment, steps_done, status)``.
 
     ``drift_factor`` and ``bending_noise_factor`` are 1 (0 switches the Ito

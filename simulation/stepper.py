@@ -241,7 +241,8 @@ class Integrator:
                 w1, w2, wt = (np.ascontiguousarray(w) for w in self.noise.draw(chunk))
                 q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
                     q, self._thermal, self._increment, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon,
-                    1.0 if self.ito_drift else 0.0, 1.0 if self.exact_bending_noise else 0.0, self.joint_limit, self.turn_limit,
+                    1.0 if self.ito_drift else 0.0, 1.0 if self.exact_bending_noise else 0.0,
+                    self.joint_limit, self.turn_limit,
                     _SHAPE_CODES[self.mobility_shape], self.projector, *args)
                 self._q_prev = None  # the Brownian scheme is one-step
             else:
