@@ -166,7 +166,9 @@ def test_movie_2_c_buckle():
 def test_movie_3_u_turns():
     # lp/L = 0.84, mubar = 2.1e6 (L = 20 um, c = 14.67): U turns, chi within +-0.5. A turn comes
     # about every 50-60 strain units (16-path benchmark: 1.8 per 100), hence 200 strain units.
-    # Measured (seeds 1-3, 120 strain units): turns at 54 and 91, 22 and 92, 34 and 97;
-    # max|chi| 0.09-0.23 except one 0.59 (seed 3), min L_ee/L 0.01-0.18
+    # Measured (seed 1, 200 strain units, the current scheme): 12 passages of the end-to-end
+    # vector through the gradient direction (some turns pass it more than once: 32-44, 177-193),
+    # max|chi| 0.07-0.41, min L_ee/L 0.01-0.14. (With the scheme before, seeds 1-3, 120 strain
+    # units: max|chi| 0.09-0.23 except one 0.59 (seed 3), min L_ee/L 0.01-0.18.)
     p, ev = _movie(0.84, 2.1e6, 200.0)
     assert _u_turns(ev, 0.5)
