@@ -21,8 +21,16 @@ errors; per-path turn strains are printed too. Then the same comparison
 without noise (a perturbed filament at -5 degrees, 20 strain units), where
 the two runs must agree closely, path by path.
 
+``--small-noise`` prints instead the Brownian scheme at lp/L = 1e9 against
+the deterministic SBDF2 run at the same step (``simulation.checks.
+brownian_vs_deterministic``) across the phase chart, mubar/c = 1e2..1e6
+(N = 32, c = 15, local and non-local, 15 strain units from -5 degrees with
+a 0.05 rad perturbation: through a C buckle or a fold), for the three
+shapes a Brownian step can take the mobility on (``simulation.stepper``).
+
 Run:  python benchmarks/bench_simulation.py            (about 15 minutes)
       python benchmarks/bench_simulation.py --quick    (N = 64 only, no 10x run)
+      python benchmarks/bench_simulation.py --small-noise   (about 1 minute)
 """
 
 from __future__ import annotations
@@ -91,7 +99,11 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--paths", type=int, default=12, help="Brownian paths in the side-by-side comparison")
     parser.add_argument("--ensemble-strain", type=float, default=60.0, help="strain units per path")
+    parser.add_argument("--small-noise", action="store_true",
+                        help="only the small-noise comparison with SBDF2 across the phase chart")
     args = parser.parse_args(argv)
+    if args.small_noise:
+        return small_noise_table()
 
     # compile once outside the timings (cached on disk after the first run)
     t0 = time.perf_counter()
@@ -144,6 +156,27 @@ def main(argv=None) -> int:
     print(f"\nside by side without noise (N = 64, 20 strain units): dt = {dt_d * MUBAR:.4f}/mubar ({wall_cd:.1f} s) "
           f"vs {dt_d * MUBAR / factor:.5f}/mubar ({wall_fd:.1f} s)")
     compare(coarse_d, fine_d)
+    return 0
+
+
+def small_noise_table() -> int:
+    """Brownian scheme at lp/L = 1e9 against SBDF2 at the same step, mubar/c = 1e2..1e6."""
+    from simulation.checks import brownian_vs_deterministic
+
+    print("Brownian (lp/L = 1e9) vs SBDF2 at dt = 0.005/mubar; N = 32, c = 15, 15 strain units from -5 deg, "
+          "perturbation 0.05 rad; targets: shape <= 0.02 L, max E within 1 %, min L_ee within 0.01 L")
+    for mobility in ("local", "nonlocal"):
+        for mu_over_c in (1e2, 1e3, 1e4, 1e5, 1e6):
+            mubar = 15.0 * mu_over_c
+            p = SimulationParams(mubar=mubar, c=15.0, n_points=32, mobility=mobility, duration=15.0,
+                                 output_interval=0.05, initial_angle_deg=-5.0, perturbation=0.05, seed=1,
+                                 dt=0.005 / mubar)
+            for shape in ("deterministic", "resolved", "full"):
+                r = brownian_vs_deterministic(p, mobility_shape=shape)
+                (eb, ed), (lb, ld) = r["max_energy"], r["min_end_to_end"]
+                print(f"  {mobility:8s} mubar/c = {mu_over_c:7.0e}  {shape:13s} ({r['resolved_modes']:2d} of 31 modes "
+                      f"resolved): shape {r['shape_difference']:.4f} L, max E {eb:8.3f} vs {ed:8.3f} "
+                      f"({100 * (eb / ed - 1):+.2f} %), min L_ee/L {lb:.4f} vs {ld:.4f} ({lb - ld:+.4f})", flush=True)
     return 0
 
 
