@@ -30,19 +30,33 @@ difference (RFD) drift::
   where a Fixman midpoint fails when ``dt`` is far above the grid time.
 
 - The mobility (and with it ``R``, the flow force and the Brownian force) is
-  that of the **resolved shape** ``S(q)``: the tangent angle projected onto
-  the cosine modes whose bending relaxation the step resolves,
-  ``dt lambda_n <= RESOLVED_RATE`` (all modes when ``dt`` is below the grid's
-  bending time; the unresolved ones are redrawn from their equilibrium every
-  step anyway). Any positive mobility field leaves ``exp(-E / kT)`` the
-  equilibrium of the continuous dynamics, so this changes no equilibrium
-  property; what it removes is a bias of the discrete step: with the
-  mobility of the full shape, the unresolved modes, which jump by their
-  whole thermal amplitude every step, change the mobility within the step,
-  and the step over-sampled the shape fluctuations (at N = 32, L/lp = 1,
-  ``dt lambda_1 = 1e-4``: <E> +3.8 %, a_1^2 +48 %, a_2^2 +16 %; see
-  ``benchmarks/bench_equilibrium_bias.py``). The flow force of the resolved
-  shape keeps a uniform flow a pure translation.
+  evaluated on the **deterministic shape** ``S``: the state less the
+  noise-driven part of its *unresolved* tangent-angle cosine modes (those
+  with ``dt lambda_n > RESOLVED_RATE``, ``lambda_n = (c + 2) ((n + 1/2) pi)^4``;
+  none when ``dt`` is below the grid's bending time), taken half a step
+  ahead along the previous step's noise-free increment. The step is linear
+  in its right-hand side, so the noise-driven part is carried exactly by
+  the same step, ``x' = (I - Pi) [P (R x + noise terms) + drift]`` (``Pi``
+  the projector onto the resolved modes); what is left of the unresolved
+  modes is their deterministic response (a fold in flow, the coupling to
+  the resolved modes). Why not the full state: the unresolved modes are
+  redrawn from their equilibrium every step, and with the mobility of the
+  full shape their jumps changed the mobility within a step, which
+  over-sampled the shape fluctuations (N = 32, L/lp = 1,
+  ``dt lambda_1 = 1e-4``: <E> +3.8 %, a_1^2 +48 %, a_2^2 +16 %). Why not the
+  resolved modes alone (the scheme before, ``mobility_shape="resolved"``):
+  that also removed the deterministic part of those modes, smoothing the
+  flow force and drag of folds (at a vanishing noise, N = 32, mubar/c = 1e6:
+  0.096 L from SBDF2 in shape, min L_ee 0.014 L short). Why half a step
+  ahead: the flow force at the start of the step is first order (the weak C
+  buckle at mubar/c = 1e3: max E 1.3 % low against SBDF2); along the
+  noise-free increment it is at the midpoint, and the mobility still
+  depends on the past only through smooth terms. Any positive mobility
+  field keeps ``exp(-E / kT)`` the equilibrium of the continuous dynamics;
+  the measured bias of the discrete step is in
+  ``benchmarks/bench_equilibrium_bias.py``. In the small-noise limit the
+  step becomes backward Euler in bending with the flow at the midpoint
+  and follows SBDF2 (``tests/test_brownian_flow.py``).
 
 So the stiff grid modes are sampled from their exact conditional equilibrium
 whatever ``dt``, and the slow modes get the drift right; equipartition at
@@ -69,10 +83,16 @@ RFD_EPSILON = 1e-6
 #: A step that turns any segment by more than this (radians) is a blow-up.
 MAX_ANGLE_STEP = 0.5 * math.pi
 
-#: Brownian steps evaluate the mobility on the shape made of the tangent-angle
-#: modes whose bending relaxation the step resolves, ``dt lambda_n <= RESOLVED_RATE``
-#: (``lambda_n = (c + 2) ((n + 1/2) pi)^4``, free-free beam, local drag).
+#: A Brownian step resolves the tangent-angle modes with ``dt lambda_n <= RESOLVED_RATE``
+#: (``lambda_n = (c + 2) ((n + 1/2) pi)^4``, free-free beam, local drag); the
+#: noise-driven part of the others is left out of the shape on which it evaluates
+#: the mobility and the flow force.
 RESOLVED_RATE = 0.1
+
+#: Shapes on which a Brownian step can evaluate the mobility and the flow force (module docstring).
+MOBILITY_SHAPES = ("deterministic", "resolved", "full")
+_SHAPE_CODES = {"deterministic": kernels.SHAPE_DETERMINISTIC, "resolved": kernels.SHAPE_RESOLVED,
+                "full": kernels.SHAPE_FULL}
 
 
 def resolved_projector(n_points: int, c: float, dt: float, rate: float | None):
@@ -150,16 +170,31 @@ class Integrator:
         Keep True; False drops the Ito drift (only to show that the
         equilibrium tests detect its absence).
     resolved_rate : float or None
-        Brownian steps take the mobility on the shape of the modes with
-        ``dt lambda_n <=`` this (module docstring); None: on the full shape.
+        Modes with ``dt lambda_n <=`` this are resolved by a Brownian step
+        (module docstring); None: every mode.
+    mobility_shape : {'deterministic', 'resolved', 'full'}
+        The shape on which a Brownian step evaluates the mobility and the flow
+        force: the state less the noise-driven part of its unresolved modes,
+        half a step ahead (default; module docstring); the resolved modes only
+        (the scheme before, smooths folds in flow); the state itself (biased
+        equilibrium at steps above the grid time). Kept for the benchmarks.
+    exact_bending_noise : bool
+        Keep True; False drops the extra noise ``dt sqrt(kT) D^T W2`` that makes
+        the step sample the stiff modes exactly (only to show that the
+        large-step equipartition tests detect its absence).
     """
 
     def __init__(self, model, dt: float, kT: float = 0.0, noise=None, rfd_epsilon: float = RFD_EPSILON,
-                 ito_drift: bool = True, resolved_rate: float | None = RESOLVED_RATE):
+                 ito_drift: bool = True, resolved_rate: float | None = RESOLVED_RATE,
+                 mobility_shape: str = "deterministic", exact_bending_noise: bool = True):
+        if mobility_shape not in MOBILITY_SHAPES:
+            raise ValueError(f"mobility_shape must be one of {', '.join(MOBILITY_SHAPES)}, got {mobility_shape!r}")
         self.model = model
         self.resolved_rate = resolved_rate
         self.projector, self.resolved_modes = resolved_projector(model.n_points, model.c, dt, resolved_rate)
+        self.mobility_shape = mobility_shape
         self.ito_drift = bool(ito_drift)
+        self.exact_bending_noise = bool(exact_bending_noise)
         self.dt = float(dt)
         self.kT = float(kT)
         self.noise = noise
@@ -168,6 +203,12 @@ class Integrator:
         if self.kT > 0 and noise is None:
             raise ValueError("a Brownian integrator needs a noise source")
         self._q_prev = None
+        # the noise-driven part of the unresolved modes (mobility_shape 'deterministic');
+        # zero at the start: the initial shape counts as deterministic
+        self._thermal = np.zeros(model.n_points + 1)
+        # the previous step's noise-free increment (mobility_shape 'deterministic'): the
+        # shape is taken half a step ahead along it
+        self._increment = np.zeros(model.n_points + 1)
         self.steps_taken = 0
         # A Brownian step may legitimately redraw the stiff joint angles from equilibrium
         # (std sqrt(2 h kT) for a change) and turn the filament by rotational diffusion
@@ -181,8 +222,11 @@ class Integrator:
         return self.steps_taken * self.dt
 
     def reset(self):
-        """Forget the previous state (the next deterministic step is backward Euler)."""
+        """Forget the previous state (the next deterministic step is backward Euler; the
+        next Brownian step counts the whole state as deterministic)."""
         self._q_prev = None
+        self._thermal = np.zeros(self.model.n_points + 1)
+        self._increment = np.zeros(self.model.n_points + 1)
 
     def advance(self, q, n_steps: int) -> np.ndarray:
         """Take ``n_steps`` steps from ``q``; raise :class:`SimulationBlowUpError` on failure."""
@@ -195,9 +239,11 @@ class Integrator:
             chunk = min(n_steps - done, 2048)
             if self.kT > 0:
                 w1, w2, wt = (np.ascontiguousarray(w) for w in self.noise.draw(chunk))
-                q_new, steps, status = kernels.advance_brownian(
-                    q, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon, 1.0 if self.ito_drift else 0.0,
-                    self.joint_limit, self.turn_limit, self.resolved_modes < m.n_points - 1, self.projector, *args)
+                q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
+                    q, self._thermal, self._increment, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon,
+                    1.0 if self.ito_drift else 0.0, 1.0 if self.exact_bending_noise else 0.0,
+                    self.joint_limit, self.turn_limit,
+                    _SHAPE_CODES[self.mobility_shape], self.projector, *args)
                 self._q_prev = None  # the Brownian scheme is one-step
             else:
                 have_prev = self._q_prev is not None
