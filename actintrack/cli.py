@@ -10,6 +10,7 @@ full); 3 numerical failure; 70 internal error (a bug); 130 SIGINT; 143 SIGTERM.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import pkgutil
 import signal
@@ -18,7 +19,7 @@ import threading
 import traceback
 import warnings
 
-from . import __version__
+from . import __version__, outputs
 from . import commands as _commands_pkg
 from .errors import ActintrackError, NumericalError, Terminated, os_error_text
 
@@ -137,6 +138,8 @@ def main(argv=None) -> int:
     except SystemExit:
         raise
     except BaseException as exc:  # noqa: BLE001 -- every failure becomes one line and an exit code
+        with contextlib.suppress(BaseException):
+            outputs.abort_all()  # a staging folder whose owner never reached its own cleanup
         code, message = describe_failure(exc, args)
         if isinstance(exc, KeyboardInterrupt):
             _forget_interrupt()

@@ -393,6 +393,7 @@ def begin_output(out, owns: Callable[[str], bool]) -> Staging:
     # The folder cannot be renamed under a shell that stands in it: then the files are moved in.
     in_place = _contains_cwd(out)
     lock = None
+    path = None
     try:
         # Beside the folder whenever its parent can be written, whatever the mode, so that every run
         # on the folder meets the same lock.
@@ -412,7 +413,15 @@ def begin_output(out, owns: Callable[[str], bool]) -> Staging:
         else:
             path = out.parent / f".{out.name}.staging-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         path.mkdir()
+        staging = Staging(out=out, path=path, owns=owns, in_place=in_place, _lock=lock, _made=made)
+        with _active_guard:
+            _active[_key(out)] = staging
     except BaseException as exc:
+        # Also a signal that lands between the mkdir and the return: nobody else holds the folder yet.
+        if path is not None:
+            shutil.rmtree(path, ignore_errors=True)
+        with _active_guard:
+            _active.pop(_key(out), None)
         if lock is not None:
             lock.release()
         for folder in reversed(made):
@@ -421,10 +430,20 @@ def begin_output(out, owns: Callable[[str], bool]) -> Staging:
         if isinstance(exc, OSError):
             raise _unwritable(out, exc) from None
         raise
-    staging = Staging(out=out, path=path, owns=owns, in_place=in_place, _lock=lock, _made=made)
-    with _active_guard:
-        _active[_key(out)] = staging
     return staging
+
+
+def abort_all() -> None:
+    """Abort every staging folder this process still has open (the command line's last resort).
+
+    A signal can land after :func:`begin_output` returns and before the caller's
+    ``try`` starts; the command line calls this when a subcommand fails, so that
+    such a staging folder is removed too.
+    """
+    with _active_guard:
+        open_now = [s for s in _active.values() if isinstance(s, Staging)]
+    for staging in open_now:
+        staging.abort()
 
 
 @contextlib.contextmanager

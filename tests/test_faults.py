@@ -716,3 +716,32 @@ def test_interrupt_inside_exec_of_a_string_still_exits_130(tmp_path):
                           timeout=60)
     one_line(done.stderr.decode(), "interrupted")
     assert done.returncode == 130
+
+
+def test_a_signal_right_after_the_staging_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """The window the SIGINT cases hit now and then: the staging folder exists, the run has no handle yet."""
+    from actintrack import outputs
+
+    out = tmp_path / "out"
+    real_staging = outputs.Staging
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(outputs, "Staging", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        outputs.begin_output(out, owns=lambda name: False)
+    monkeypatch.setattr(outputs, "Staging", real_staging)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no staging folder, no lock file
+    outputs.begin_output(out, owns=lambda name: False).abort()  # and the lock was released
+
+
+def test_the_command_line_aborts_a_staging_folder_its_owner_never_cleaned(tmp_path):
+    """``abort_all``: what a signal between ``begin_output`` and the caller's ``try`` would leave."""
+    from actintrack import outputs
+
+    staging = outputs.begin_output(tmp_path / "out", owns=lambda name: False)
+    (staging.path / "half_written.csv").write_text("frame\n")
+    outputs.abort_all()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    outputs.begin_output(tmp_path / "out", owns=lambda name: False).abort()
