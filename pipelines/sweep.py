@@ -665,7 +665,7 @@ def uturn_fraction_figure(runs_or_table: pd.DataFrame, c: float | None = None, a
     if c is None and "c" in runs_or_table and runs_or_table["c"].notna().any():
         c = float(runs_or_table["c"].median())
     if ax is None:  # a bare Figure (no pyplot state): safe in batch jobs and on workers
-        fig = Figure(figsize=(5.0, 3.6), layout="constrained")
+        fig = Figure(figsize=(6.4, 3.6), layout="constrained")
         ax = fig.subplots()
     else:
         fig = ax.figure
@@ -694,7 +694,8 @@ def uturn_fraction_figure(runs_or_table: pd.DataFrame, c: float | None = None, a
     ax.set_xlabel(r"$\bar\mu / c$")
     ax.set_ylabel("fraction of U turns among C and U")
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8, frameon=False)
+        # beside the axes: inside, it covered the points at small mubar/c (seen on the whole chart)
+        ax.legend(fontsize=8, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
 
 
