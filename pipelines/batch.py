@@ -1573,7 +1573,13 @@ def campaign_figures(movies: "pd.DataFrame", summary: "pd.DataFrame", fits: dict
         x = pd.to_numeric(chart_turns["mubar_over_c"], errors="coerce").to_numpy(float)
         x = x[np.isfinite(x) & (x > 0)]
         xlim = (min(30.0, 0.5 * x.min()), max(3e5, 2.0 * x.max())) if x.size else (30.0, 3e5)
-        figures["phase_chart"] = plots.phase_chart(turns=chart_turns, c=c_used, xlim=xlim)
+        # lp/L on a log axis, as in the sweep's chart: on a linear one the rows at lp/L = 0.5 and 1
+        # overlapped and the turn counts under the lowest row fell on the tick labels
+        y = pd.to_numeric(chart_turns["lp_over_l"], errors="coerce").to_numpy(float)
+        y = y[np.isfinite(y) & (y > 0)]
+        ylim = (0.6 * y.min(), 1.6 * y.max()) if y.size else None
+        figures["phase_chart"] = plots.phase_chart(turns=chart_turns, c=c_used, xlim=xlim, ylim=ylim,
+                                                   yscale="log" if y.size else "linear")
         figures["order_parameters"] = plots.order_parameter_figure(chart_turns, c=c_used, xlim=xlim)
     else:
         notes.append("phase chart and order-parameter figures skipped: no complete turn with a known mubar")
