@@ -1551,12 +1551,29 @@ def _theory_c(summary: "pd.DataFrame") -> float | None:
     return float(np.median(values)) if values.size else None
 
 
-def campaign_figures(movies: "pd.DataFrame", summary: "pd.DataFrame", fits: dict, sweep_turns=None):
+def read_sweep_thermal(sweep_dir) -> "pd.DataFrame | None":
+    """The sweep's thermal levels at the optical resolution (``sweep_thermal.csv``), if it wrote them.
+
+    Drawn in the campaign's order-parameter figure, so that a reader sees which
+    turns rise above thermal bending; ``None`` without a sweep or that file.
+    """
+    if not sweep_dir:
+        return None
+    from actintrack.tables import read_table
+
+    path = Path(sweep_dir) / "sweep_thermal.csv"
+    return read_table(path) if path.is_file() else None
+
+
+def campaign_figures(movies: "pd.DataFrame", summary: "pd.DataFrame", fits: dict, sweep_turns=None,
+                     thermal=None):
     """The campaign's figures: ``phase_chart``, ``order_parameters`` (when a turn has a known mubar)
     and ``tumbling_frequency``; returns ``(figures, notes)``.
 
     Experiments are filled symbols; ``sweep_turns`` (:func:`read_sweep_turns`) are
-    drawn as open ones. The theory lines are for the experiments' median ``c``.
+    drawn as open ones. The theory lines are for the experiments' median ``c``;
+    ``thermal`` (:func:`read_sweep_thermal`) adds the thermal levels to the
+    order-parameter figure.
     """
     import numpy as np
     import pandas as pd
@@ -1580,7 +1597,7 @@ def campaign_figures(movies: "pd.DataFrame", summary: "pd.DataFrame", fits: dict
         ylim = (0.6 * y.min(), 1.6 * y.max()) if y.size else None
         figures["phase_chart"] = plots.phase_chart(turns=chart_turns, c=c_used, xlim=xlim, ylim=ylim,
                                                    yscale="log" if y.size else "linear")
-        figures["order_parameters"] = plots.order_parameter_figure(chart_turns, c=c_used, xlim=xlim)
+        figures["order_parameters"] = plots.order_parameter_figure(chart_turns, c=c_used, xlim=xlim, thermal=thermal)
     else:
         notes.append("phase chart and order-parameter figures skipped: no complete turn with a known mubar")
     figures["tumbling_frequency"] = tumbling_frequency_figure(movies, fits.get("shear_rate"))
@@ -1607,7 +1624,7 @@ def write_campaign_outputs(out_dir, tasks: Sequence[Task], *, campaign: Campaign
     c_used = _theory_c(summary)
     pngs: dict[str, bytes] = {}
     if figures:
-        figs, fig_notes = campaign_figures(movies, summary, fits, sweep_turns)
+        figs, fig_notes = campaign_figures(movies, summary, fits, sweep_turns, thermal=read_sweep_thermal(sweep_dir))
         notes.extend(fig_notes)
         pngs = {key: _figure_bytes(fig) for key, fig in figs.items()}
         for key, png in pngs.items():

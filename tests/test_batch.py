@@ -30,7 +30,8 @@ import pytest
 from actintrack import render, synthetic
 from actintrack.errors import ActintrackError
 from actintrack.shear import duct_shear_rate
-from pipelines.batch import (MovieSettings, campaign_figures, fit_power_law, load_campaign, read_sweep_turns,
+from pipelines.batch import (MovieSettings, campaign_figures, fit_power_law, load_campaign, read_sweep_thermal,
+                             read_sweep_turns,
                              run_batch)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -475,6 +476,15 @@ def test_sweep_simulations_are_drawn_as_open_symbols(finished, tmp_path):
     assert filled == len(MOVIES) and open_ == 2
     with pytest.raises(ActintrackError, match="no sweep_runs.csv"):
         read_sweep_turns(tmp_path)
+    # the sweep's thermal levels at the optical resolution, drawn in the order-parameter figure
+    assert read_sweep_thermal(sweep) is None and read_sweep_thermal(None) is None
+    pd.DataFrame([{"lp_over_l": 2.0, "max_energy_per_turn": 6.1, "min_omega_per_turn": 0.7}]).to_csv(
+        sweep / "sweep_thermal.csv", index=False)
+    figures, _ = campaign_figures(result.movies, result.summary, result.fits, turns,
+                                  thermal=read_sweep_thermal(sweep))
+    thermal_lines = {line.get_gid(): line.get_ydata()[0] for ax in figures["order_parameters"].axes
+                     for line in ax.get_lines() if (line.get_gid() or "").startswith("thermal_")}
+    assert thermal_lines == {"thermal_energy": pytest.approx(6.1), "thermal_omega": pytest.approx(0.7)}
 
 
 def test_settings_record_units_and_shear_source():
