@@ -216,6 +216,28 @@ def parse_points(text, where: str = "points") -> np.ndarray:
         raise ActintrackError(f"{where}: {exc}") from None
 
 
+def edits_as_corrections(results: Results, before: dict, after: dict, tolerance_px: float) -> pd.DataFrame:
+    """The ``delete`` and ``move`` rows that take the traces ``before`` to ``after``.
+
+    Both map ``(frame, filament)`` to an (n, 2) array of (row, col) pixel
+    positions (what a viewer shows). A trace missing from ``after`` is
+    ``delete``; one new, or with a vertex moved by more than ``tolerance_px``,
+    is ``move`` with its points in the table's frame and unit.
+    """
+    rows = []
+    for key in sorted(set(before) | set(after)):
+        frame, filament = key
+        if key not in after:
+            rows.append({"frame": frame, "filament": filament, "action": "delete", "points": "", "status": ""})
+            continue
+        rc, old = after[key], before.get(key)
+        if old is not None and old.shape == rc.shape and np.max(np.abs(old - rc)) <= tolerance_px:
+            continue
+        rows.append({"frame": frame, "filament": filament, "action": "move",
+                     "points": format_points(results.to_xy(rc)), "status": ""})
+    return pd.DataFrame(rows, columns=CORRECTIONS_COLUMNS)
+
+
 def write_corrections(rows, path) -> Path:
     """Write a corrections table (a DataFrame, or dicts with :data:`CORRECTIONS_COLUMNS`) atomically."""
     df = pd.DataFrame(list(rows) if not isinstance(rows, pd.DataFrame) else rows)

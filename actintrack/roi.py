@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .corrections import Results, format_points, load_results, read_corrections, write_corrections
+from .corrections import Results, edits_as_corrections, load_results, read_corrections, write_corrections
 from .errors import ActintrackError
 
 __all__ = ["export_rois", "import_rois", "rois_of", "roi_name", "IMAGEJ_PIXEL_OFFSET", "MOVE_TOLERANCE_PX"]
@@ -190,19 +190,7 @@ def import_rois(rois_path, where, *, corrections=None) -> pd.DataFrame:
     xy = [results.column("x_um"), results.column("y_um")]
     before = {key: results.to_rc(g.sort_values("point")[xy].to_numpy(dtype=float))
               for key, g in results.centerlines.groupby(["frame", "filament"], sort=True)}
-    rows = []
-    for key in sorted(set(before) | set(edited)):
-        frame, filament = key
-        if key not in edited:
-            rows.append({"frame": frame, "filament": filament, "action": "delete", "points": "", "status": ""})
-            continue
-        rc = edited[key]
-        old = before.get(key)
-        if old is not None and old.shape == rc.shape and np.max(np.abs(old - rc)) < MOVE_TOLERANCE_PX:
-            continue
-        rows.append({"frame": frame, "filament": filament, "action": "move",
-                     "points": format_points(results.to_xy(rc)), "status": ""})
-    found = pd.DataFrame(rows, columns=["frame", "filament", "action", "points", "status"])
+    found = edits_as_corrections(results, before, edited, MOVE_TOLERANCE_PX)
     target = Path(corrections) if corrections is not None else results.corrections_file
     if len(found):
         earlier = read_corrections(target) if target.exists() else found.iloc[:0]

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..corrections import REJECTED, Results, format_points
+from ..corrections import CORRECTIONS_COLUMNS, REJECTED, Results, edits_as_corrections
 
 __all__ = ["STATUS_COLOURS", "CORRECTED_COLOUR", "METADATA_KEY", "layer_data", "lazy_movie",
            "corrections_from_layer", "frame_summary", "status_colour"]
@@ -205,21 +205,11 @@ def corrections_from_layer(results: Results, layer, tolerance_px: float = 1e-4) 
         filament = features["filament"].iloc[i] if "filament" in features else 0
         filament = int(filament) if np.isfinite(filament) and filament >= 0 else 0
         now[(int(frame), filament)] = path[:, 1:]
-    rows = []
-    for key in sorted(set(baseline) | set(now)):
-        frame, filament = key
-        if key not in now:
-            rows.append({"frame": frame, "filament": filament, "action": "delete", "points": "", "status": ""})
-            continue
-        old = baseline.get(key)
-        if old is not None and old.shape == now[key].shape and np.max(np.abs(old - now[key])) <= tolerance_px:
-            continue
-        rows.append({"frame": frame, "filament": filament, "action": "move",
-                     "points": format_points(results.to_xy(now[key])), "status": ""})
-    for (frame, filament), status in sorted(info["status_edits"].items()):
-        rows.append({"frame": int(frame), "filament": int(filament), "action": "set_status", "points": "",
-                     "status": status})
-    return pd.DataFrame(rows, columns=["frame", "filament", "action", "points", "status"])
+    moved = edits_as_corrections(results, baseline, now, tolerance_px)
+    statuses = pd.DataFrame([{"frame": int(frame), "filament": int(filament), "action": "set_status", "points": "",
+                              "status": status} for (frame, filament), status in sorted(info["status_edits"].items())],
+                            columns=CORRECTIONS_COLUMNS)
+    return pd.concat([moved, statuses], ignore_index=True) if len(statuses) else moved
 
 
 def frame_summary(results: Results, frame: int) -> str:
