@@ -92,7 +92,9 @@ def _install_sigterm() -> None:
 def describe_failure(exc: BaseException, args=None) -> tuple[int, str]:
     """``(exit code, one-line message)`` for an exception that ended a subcommand."""
     if isinstance(exc, (ActintrackError, NumericalError)):
-        return exc.exit_code, str(exc)
+        from .commands._options import as_flags  # the library names Python parameters, a user typed flags
+
+        return exc.exit_code, as_flags(str(exc), getattr(exc, "parameter", None))
     if isinstance(exc, KeyboardInterrupt):
         return 130, "interrupted (SIGINT); outputs of an earlier run are left as they were"
     if isinstance(exc, Terminated):

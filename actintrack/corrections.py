@@ -320,7 +320,7 @@ def corrected_tables(results: Results, corrections: pd.DataFrame, frames: pd.Dat
     frames = (results.frames if frames is None else frames).copy()
     centerlines = results.centerlines if centerlines is None else centerlines
     unit = results.unit
-    lp = results.meta["parameters"].get("lp_um") if unit == "um" else None
+    lp = _records(results)[1].lp_um if unit == "um" else None
     final = {}
     for row in corrections.itertuples(index=False):
         final[(int(row.frame), int(row.filament))] = row  # a later row wins
@@ -328,7 +328,7 @@ def corrected_tables(results: Results, corrections: pd.DataFrame, frames: pd.Dat
     xy = [results.column("x_um"), results.column("y_um")]
     rename = {} if unit == "um" else {k: k.replace("_um", "_px") for k in ("length_um", "end_to_end_um",
                                                                             "com_x_um", "com_y_um")}
-    from .process import COM_TRUSTED_STATUSES
+    from .tables import COM_TRUSTED_STATUSES
 
     corrected = []
     for (frame, filament), row in final.items():
@@ -381,7 +381,7 @@ def _new_row(results: Results, frame: int, filament: int, columns) -> pd.DataFra
     """An empty frames-table row for a trace drawn by hand (its time and, with a constant shear rate, strain)."""
     interval = results.frame_interval_s
     time_s = frame * interval if interval is not None else math.nan
-    rate = results.meta["parameters"].get("shear_rate_s")
+    rate = _records(results)[0].shear_rate_s
     row = {name: math.nan for name in columns}
     row.update(frame=frame, filament=filament, status="no_filament", time_s=time_s, n_points=0,
                strain=rate * time_s if rate is not None else math.nan)
@@ -396,13 +396,27 @@ def _recompute_flow(frames: pd.DataFrame, results: Results) -> pd.DataFrame:
         return frames
     from .shear import add_flow_columns
 
-    params = results.meta["parameters"]
-    flow = params["flow"]
+    flow, physics = _records(results)
     out = add_flow_columns(frames, frames["shear_rate_s"].to_numpy(dtype=float),
-                           viscosity_pa_s=flow["viscosity_pa_s"], lp_um=params["lp_um"],
-                           temperature_c=flow["temperature_c"], diameter_nm=flow["diameter_nm"],
-                           sigma_length_um=flow["sigma_length_um"], sigma_shear_rate_s=flow["sigma_shear_rate_s"])
+                           viscosity_pa_s=physics.viscosity_pa_s, lp_um=physics.lp_um,
+                           temperature_c=physics.temperature_c, diameter_nm=physics.diameter_nm,
+                           sigma_length_um=physics.sigma_length_um, sigma_shear_rate_s=flow.sigma_shear_rate_s)
     return out[frames.columns]
+
+
+def _records(results: Results):
+    """The run's :class:`~actintrack.flow.Flow` and :class:`~actintrack.flow.Physics` from its meta.json.
+
+    Folders written before the two records existed kept ``lp_um`` and
+    ``shear_rate_s`` at the top of ``parameters`` and the physics inside ``flow``.
+    """
+    from .flow import records_from_mapping
+
+    params = results.meta["parameters"]
+    flat = {k: v for k, v in params.items() if k in ("lp_um", "shear_rate_s")}
+    flat.update(params.get("flow") or {})
+    flat.update(params.get("physics") or {})
+    return records_from_mapping(flat)
 
 
 def apply_corrections(where, corrections=None) -> Results:
@@ -443,13 +457,13 @@ def apply_corrections(where, corrections=None) -> Results:
     tables.write_table(centerlines, lines_path, parquet)
     meta = dict(results.meta)
     if results.unit == "um" and meta.get("turns") is not None:
-        from .process import _turns_meta, ProcessParams
-        from .turns import TurnParams, write_turns
+        from .physics_stage import turns_meta
+        from .turns import TurnParams, classify_turns
 
         turn_params = TurnParams(**meta["turns"])
-        written = write_turns(frames, centerlines, results.folder, results.stem, params=turn_params, filament=0,
-                              parquet=parquet)
-        meta.update(_turns_meta(tables.read_table(written), ProcessParams(turns=turn_params), "um"))
+        turns = classify_turns(frames, centerlines, turn_params, filament=0)
+        tables.write_table(turns, results.folder / f"{results.stem}_turns.csv", parquet)
+        meta.update(turns_meta(turns, turn_params, "um"))
     interest = frames[frames["filament"] == 0]
     meta["status_counts_filament_0"] = {str(k): int(v) for k, v in interest["status"].value_counts().items()}
     meta["corrections"] = {

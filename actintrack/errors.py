@@ -10,17 +10,33 @@ class                     exit   meaning
 ========================  =====  ==============================================
 """
 
+from __future__ import annotations
+
 import errno as _errno
 
 
 class ActintrackError(Exception):
     """A problem with the user's input: reported as one line, exit code 2.
 
-    Raise it with a message that names the file (or option) and the problem,
-    for example ``ActintrackError("movie.tif: not a TIFF file")``.
+    Raise it with a message that names the file (or parameter) and the problem,
+    for example ``ActintrackError("movie.tif: not a TIFF file")``. A library
+    function names its Python parameter (``viscosity_pa_s``) and passes it as
+    ``parameter``; the command line then shows the option's flag instead
+    (``--viscosity``, :func:`actintrack.commands._options.as_flags`).
+
+    Examples
+    --------
+    >>> err = ActintrackError("viscosity_pa_s -1: must be a positive number", parameter="viscosity_pa_s")
+    >>> err.parameter, err.exit_code
+    ('viscosity_pa_s', 2)
     """
 
     exit_code = 2
+
+    def __init__(self, *args, parameter: str | None = None):
+        super().__init__(*args)
+        #: The Python parameter the message names first (None: a file, a table, ...).
+        self.parameter = parameter
 
 
 class NumericalError(Exception):

@@ -40,13 +40,13 @@ _LINE_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.2}
 
 
 def theory_thresholds(c: float | None = None) -> dict:
-    """``{"c_buckling": mubar_c1/c, "u_turn": mubar_c2/c}`` computed by :mod:`simulation.theory`.
+    """``{"c_buckling": mubar_c1/c, "u_turn": mubar_c2/c}`` computed by :mod:`actintrack.theory`.
 
     ``c = None`` gives the large-c limits (306.4 from the linear stability; the
     J-shape model's 2/eps_c, about 1555); a finite ``c`` gives the values at that
     slenderness (about 337 and 1808 for a 20 um actin filament).
     """
-    from simulation import theory
+    from . import theory
 
     return {"c_buckling": theory.c_mode_threshold(c), "u_turn": theory.uturn_threshold_mubar_over_c(c)}
 

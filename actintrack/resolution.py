@@ -9,7 +9,7 @@ This module applies that low-pass to a centreline, so that a simulation's
 energy and omega are on the scale of the experiment's (one scale, no
 per-series baselines), and computes the thermal level of the observables at
 that resolution from exact equilibrium samples of the discrete worm-like
-chain (:mod:`simulation.equilibrium`).
+chain (:mod:`actintrack.equilibrium`).
 
 Calibration (how ``smoothing_psf`` was measured)
 ------------------------------------------------
@@ -134,7 +134,7 @@ def thermal_samples(lp_over_l: float, length_um: float, *, resolution: OpticalRe
 
     See :func:`thermal_levels` for the parameters; deterministic for a given ``seed``.
     """
-    from simulation.equilibrium import sample_equilibrium_angles
+    from .equilibrium import sample_equilibrium_angles
 
     if not (isinstance(lp_over_l, (int, float)) and math.isfinite(lp_over_l) and lp_over_l > 0):
         raise ActintrackError(f"thermal_levels: lp/L must be a positive number, got {lp_over_l!r}")
@@ -159,7 +159,7 @@ def thermal_levels(lp_over_l: float, length_um: float, *, resolution: OpticalRes
     """The observables of thermal shapes at the optical resolution (no flow).
 
     Exact equilibrium shapes of the discrete worm-like chain
-    (:func:`simulation.equilibrium.sample_equilibrium_angles`) of ``n_points``
+    (:func:`actintrack.equilibrium.sample_equilibrium_angles`) of ``n_points``
     nodes at ``lp/L``, scaled to ``length_um`` and passed through
     :func:`resolved_centerline`.
 

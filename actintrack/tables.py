@@ -45,6 +45,11 @@ FRAMES_COLUMNS = ["frame", "time_s", "strain", "filament", "status", *OBSERVABLE
 
 CENTERLINES_COLUMNS = ["frame", "filament", "point", "s_um", "x_um", "y_um"]
 
+#: Statuses whose object lies wholly in the image, so that its centre of mass
+#: is trustworthy even though its shape is not. (``touches_border``: part of
+#: the filament is outside, its centre of mass is biased, so NaN.)
+COM_TRUSTED_STATUSES = ("self_contact", "ambiguous", "length_mismatch", "out_of_focus")
+
 TURNS_COLUMNS = [
     "turn",
     "frame_start",

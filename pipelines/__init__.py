@@ -33,7 +33,7 @@ _API = {
     "fit_power_law": "pipelines.batch",
     "compare_movie": "pipelines.compare",
     "compare_tables": "pipelines.compare",
-    "HtmlReport": "pipelines.report",
+    "HtmlReport": "pipelines.html",
 }
 
 __all__ = list(_API)

@@ -340,10 +340,10 @@ def _as_sign(where, key, value):
 def _as_frames(where, key, value):
     if value is None:
         return None
-    from actintrack.commands._options import parse_frames
+    from actintrack.parsing import parse_frames
 
     text = str(value).strip()
-    parse_frames(text)  # raises a one-line error when malformed
+    parse_frames(text, parameter=_where(where, key))  # raises a one-line error when malformed
     return text
 
 
@@ -1647,7 +1647,7 @@ def write_campaign_outputs(out_dir, tasks: Sequence[Task], *, campaign: Campaign
 
 def _theory(c) -> dict:
     try:
-        from simulation.theory import c_mode_threshold, uturn_threshold_mubar_over_c
+        from actintrack.theory import c_mode_threshold, uturn_threshold_mubar_over_c
     except ImportError:
         return {}
     return {"c_mode_threshold_mubar_over_c": c_mode_threshold(c) if c else None,
@@ -1678,7 +1678,7 @@ def write_campaign_report(path, movies: "pd.DataFrame", summary: "pd.DataFrame",
     """
     import pandas as pd
 
-    from .report import HtmlReport
+    from .html import HtmlReport
 
     title = campaign.title if campaign is not None else "actintrack campaign"
     page = HtmlReport(title, subtitle=f"{len(movies)} movies" + (f" · {campaign.source}" if campaign and

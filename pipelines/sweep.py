@@ -682,7 +682,7 @@ def uturn_fraction_figure(runs_or_table: pd.DataFrame, c: float | None = None, a
         ax.errorbar(x, g["uturn_fraction"], yerr=yerr, marker=markers[i % len(markers)],
                     mfc="none", capsize=2, lw=1, label=f"$\\ell_p/L$ = {lp:g}")
     try:
-        from simulation.theory import uturn_threshold_mubar_over_c
+        from actintrack.theory import uturn_threshold_mubar_over_c
 
         threshold = uturn_threshold_mubar_over_c(c)
         ax.axvline(threshold, color="k", ls="--", lw=1,
@@ -701,7 +701,7 @@ def uturn_fraction_figure(runs_or_table: pd.DataFrame, c: float | None = None, a
 
 def _theory_lines(c: float) -> dict:
     try:
-        from simulation.theory import c_mode_threshold, uturn_threshold_mubar_over_c
+        from actintrack.theory import c_mode_threshold, uturn_threshold_mubar_over_c
     except ImportError:
         return {}
     return {"c_mode_threshold_mubar_over_c": c_mode_threshold(c),

@@ -23,6 +23,7 @@ from actintrack.shape import center_of_mass
 from actintrack.shear import duct_shear_rate, elasto_viscous_number, slenderness_c
 from actintrack.synthetic import tumbling_rod_sequence, u_turn_sequence
 from actintrack.tables import frame_row, frames_table
+from actintrack.flow import Physics
 from pipelines.compare import (AgreementParams, CompareParams, compare_movie, compare_tables, child_seeds,
                                measure_length, series_from_frames, shear_rate_from_channel)
 
@@ -230,7 +231,7 @@ def test_shear_rate_from_channel_is_the_duct_gradient_with_propagated_error():
     curvature = (float(duct_shear_rate(40.5, 150, 150, 500, 5)) - float(duct_shear_rate(39.5, 150, 150, 500, 5)))
     assert err == pytest.approx(math.hypot(0.1, curvature * 2.0), rel=1e-3)
     assert source["kind"] == "channel" and source["velocity_um_s"] > 0
-    with pytest.raises(ActintrackError, match="--y-um"):
+    with pytest.raises(ActintrackError, match="y_um"):
         shear_rate_from_channel(width_um=150, height_um=500, z_um=150, flow_rate_nl_s=5, y_um=200)
 
 
@@ -254,7 +255,7 @@ def test_child_seeds_are_reproducible_and_distinct():
 @pytest.mark.parametrize("kwargs, message", [
     ({}, "shear rate is needed"),
     ({"shear_rate": 1.0, "flow_rate_nl_s": 5.0, "y_um": 30.0}, "not both"),
-    ({"flow_rate_nl_s": 5.0}, "--y-um"),
+    ({"flow_rate_nl_s": 5.0}, "y_um"),
     ({"shear_rate": 0.0}, "non-zero"),
 ])
 def test_compare_movie_rejects_bad_shear_input(tmp_path, kwargs, message):
@@ -265,12 +266,13 @@ def test_compare_movie_rejects_bad_shear_input(tmp_path, kwargs, message):
 
 
 def test_compare_params_reject_bad_values():
-    with pytest.raises(ActintrackError, match="--seeds"):
+    # The library names its Python parameters (the command line shows them as --seeds, --n, --viscosity).
+    with pytest.raises(ActintrackError, match="seeds"):
         CompareParams(seeds=0)
-    with pytest.raises(ActintrackError, match="--n"):
+    with pytest.raises(ActintrackError, match="n_points"):
         CompareParams(n_points=4)
-    with pytest.raises(ActintrackError, match="--viscosity"):
-        CompareParams(viscosity_pa_s=-1.0)
+    with pytest.raises(ActintrackError, match="viscosity_pa_s"):
+        CompareParams(physics=Physics(viscosity_pa_s=-1.0))
     with pytest.raises(ActintrackError, match="trim_fraction"):
         AgreementParams(trim_fraction=0.7)
 
@@ -282,7 +284,7 @@ def test_tables_in_pixels_or_without_columns_are_refused():
     with pytest.raises(ActintrackError, match="missing column"):
         compare_tables(frames.drop(columns=["omega"]), frames)
     no_clock = frames.assign(strain=np.nan, time_s=np.nan)
-    with pytest.raises(ActintrackError, match="--shear-rate"):
+    with pytest.raises(ActintrackError, match="shear_rate_s"):
         compare_tables(no_clock, frames)
 
 

@@ -67,7 +67,7 @@ def test_move_delete_and_status_recompute_rows_turns_and_meta(folder):
     frames = fixed.frames.set_index("frame")
 
     # the moved frame: exactly actintrack.shape on the edited points
-    truth = shape.shape_observables(bent, lp=fixed.meta["parameters"]["lp_um"])
+    truth = shape.shape_observables(bent, lp=fixed.meta["parameters"]["physics"]["lp_um"])
     for name in OBSERVABLES:
         assert frames.at[5, name] == pytest.approx(truth[name], rel=1e-12, abs=1e-15), name
     assert frames.at[5, "status"] == "ok" and frames.at[5, "n_points"] == len(bent)

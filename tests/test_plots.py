@@ -10,7 +10,7 @@ from matplotlib.colors import to_rgba
 
 from actintrack import plots
 from actintrack.errors import ActintrackError
-from simulation import theory
+from actintrack import theory
 
 
 def _turns():
@@ -40,7 +40,7 @@ def test_phase_chart_lines_points_and_legend(tmp_path):
     turns = _turns()
     fig = plots.phase_chart(turns=turns)
     ax = fig.axes[0]
-    # the lines sit at the thresholds computed by simulation.theory (large-c limits by default)
+    # the lines sit at the thresholds computed by actintrack.theory (large-c limits by default)
     assert _threshold_x(ax, "threshold_c_buckling") == pytest.approx(theory.c_mode_threshold())
     assert _threshold_x(ax, "threshold_c_buckling") == pytest.approx(306.4, abs=0.05)
     assert _threshold_x(ax, "threshold_u_turn") == pytest.approx(theory.uturn_threshold_mubar_over_c())

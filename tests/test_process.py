@@ -130,7 +130,7 @@ def test_outputs_columns_and_meta(mixed_run):
     assert meta["parameters"]["segment"]["blur_sigma_px"] == ProcessParams().segment.blur_sigma_px
     assert meta["parameters"]["centerline"]["spacing_px"] == ProcessParams().centerline.spacing_px
     assert meta["parameters"]["track"]["max_gap_frames"] == ProcessParams().track.max_gap_frames
-    assert meta["parameters"]["lp_um"] == 17.0
+    assert meta["parameters"]["physics"]["lp_um"] == 17.0  # the Physics record (actintrack.flow)
     assert meta["outputs"]["frames"] == "mixed_frames.csv"
     # time_s from the file's frame interval; energy_kT = E * lp / L.
     assert np.allclose(frames["time_s"], frames["frame"] * 0.1)

@@ -216,7 +216,7 @@ def test_wilson_interval_of_the_uturn_fraction():
     assert row["uturn_fraction_high"] == pytest.approx(0.7634, abs=5e-5)
     fig = uturn_fraction_figure(runs.assign(c=13.26))
     line = [ln for ln in fig.axes[0].get_lines() if ln.get_linestyle() == "--"]
-    from simulation.theory import uturn_threshold_mubar_over_c
+    from actintrack.theory import uturn_threshold_mubar_over_c
 
     assert line and line[0].get_xdata()[0] == pytest.approx(uturn_threshold_mubar_over_c(13.26))
 

@@ -1,4 +1,4 @@
-"""Theory of the transitions (simulation.theory): buckling thresholds and the J-shape model."""
+"""Theory of the transitions (actintrack.theory): buckling thresholds and the J-shape model."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from scipy import integrate
 
 from actintrack.cli import main
-from simulation import theory
+from actintrack import theory
 
 # ----------------------------------------------------------------------------- linear stability
 

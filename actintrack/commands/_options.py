@@ -22,12 +22,93 @@ def add_calibration(parser: argparse.ArgumentParser) -> None:
                    help="process frames A to B-1 (Python slice; either side may be empty)")
 
 
-def add_physics(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("physical parameters")
-    g.add_argument("--viscosity", type=float, default=5.6e-3, metavar="PA_S", help="solvent viscosity in Pa s")
-    g.add_argument("--lp-um", type=float, default=17.0, help="persistence length in um")
-    g.add_argument("--diameter-nm", type=float, default=8.0, help="filament diameter in nm")
-    g.add_argument("--temperature-c", type=float, default=20.0, help="temperature in degrees Celsius")
+def _default(record, name: str):
+    """A field's default, for the help text (the records hold the only copy of each default)."""
+    import dataclasses
+
+    return {f.name: f.default for f in dataclasses.fields(record)}[name]
+
+
+def add_flow_physics(parser: argparse.ArgumentParser) -> None:
+    """The flow and physics options, once for every subcommand: the fields of ``Flow`` and ``Physics``.
+
+    Every option defaults to None ("not given"), so that a campaign's own
+    settings are not overridden; :func:`flow_physics_given` collects what was
+    given, :func:`flow_from_args` and :func:`physics_from_args` build the
+    records with the records' own defaults for the rest.
+    """
+    from ..flow import Flow, Physics
+
+    g = parser.add_argument_group("physical parameters (actintrack.flow.Physics)")
+    g.add_argument("--viscosity", dest="viscosity_pa_s", type=float, default=None, metavar="PA_S",
+                   help=f"solvent viscosity in Pa s [default: {_default(Physics, 'viscosity_pa_s'):g}]")
+    g.add_argument("--lp-um", dest="lp_um", type=float, default=None,
+                   help=f"persistence length in um [default: {_default(Physics, 'lp_um'):g}]")
+    g.add_argument("--diameter-nm", dest="diameter_nm", type=float, default=None,
+                   help=f"filament diameter in nm [default: {_default(Physics, 'diameter_nm'):g}]")
+    g.add_argument("--temperature-c", dest="temperature_c", type=float, default=None,
+                   help=f"temperature in degrees Celsius [default: {_default(Physics, 'temperature_c'):g}]")
+    g.add_argument("--sigma-length-um", dest="sigma_length_um", type=float, default=None, metavar="UM",
+                   help=f"uncertainty of L for mubar_err [default: {_default(Physics, 'sigma_length_um'):g}]")
+    g = parser.add_argument_group(
+        "local shear rate (actintrack.flow.Flow): --shear-rate, or the channel flow",
+        "The duct flow of the channel (see `actintrack shear`) at the filament's distance from the side "
+        "wall, found from the stage record, from the filament's speed, or given.")
+    g.add_argument("--shear-rate", dest="shear_rate_s", type=float, default=None, metavar="PER_S",
+                   help="a constant shear rate (1/s): strain = shear rate x time, and mubar")
+    g.add_argument("--flow-rate-nl-s", dest="flow_rate_nl_s", type=float, default=None, metavar="NL_S",
+                   help="flow rate Q through the channel, nL/s")
+    g.add_argument("--width-um", dest="width_um", type=float, default=None, metavar="UM",
+                   help=f"channel width W along the shear gradient [default: {_default(Flow, 'width_um'):g}]")
+    g.add_argument("--height-um", dest="height_um", type=float, default=None, metavar="UM",
+                   help=f"channel height H along the optical axis [default: {_default(Flow, 'height_um'):g}]")
+    g.add_argument("--z-um", dest="z_um", type=float, default=None, metavar="UM",
+                   help=f"focal plane above the bottom wall [default: {_default(Flow, 'z_um'):g}]")
+    g.add_argument("--y-um", dest="y_um", type=float, default=None, metavar="UM",
+                   help="a fixed distance of the filament from the side wall")
+    g.add_argument("--stage-csv", dest="stage_csv", default=None, metavar="FILE",
+                   help="stage record: CSV with time_s, stage_x_um, stage_y_um (times on the movie's clock)")
+    g.add_argument("--stage-y-offset-um", dest="stage_y_offset_um", type=float, default=None, metavar="UM",
+                   help="with --stage-csv: channel y (um from the side wall) imaged at output y = 0 when the "
+                        "stage reads 0")
+    g.add_argument("--image-y-sign", dest="image_y_sign", type=int, default=None, choices=[1, -1],
+                   help="-1 when the stage's y axis points against the output +y [default: 1]")
+    g.add_argument("--y-from-velocity", dest="y_from_velocity", nargs="?", const="lower", default=None,
+                   choices=["lower", "upper"],
+                   help="place each filament where the flow moves at its median speed along the flow (with "
+                        "--stage-csv, the stage's motion is added); optional side of the centre line "
+                        "(default lower; |du/dy| is the same on both)")
+    g.add_argument("--sigma-shear-rate", dest="sigma_shear_rate_s", type=float, default=None, metavar="PER_S",
+                   help=f"uncertainty of the shear rate for strain_err and mubar_err "
+                        f"[default: {_default(Flow, 'sigma_shear_rate_s'):g}]")
+
+
+def flow_physics_given(args: argparse.Namespace) -> dict:
+    """The flow and physics options given on the command line, by field name."""
+    from ..flow import FLOW_FIELDS, PHYSICS_FIELDS
+
+    return {name: getattr(args, name) for name in (*FLOW_FIELDS, *PHYSICS_FIELDS)
+            if getattr(args, name, None) is not None}
+
+
+def flow_from_args(args: argparse.Namespace):
+    """The :class:`~actintrack.flow.Flow` of the options given (the record's defaults for the rest)."""
+    from ..flow import records_from_mapping
+
+    given = flow_physics_given(args)
+    if given.get("flow_rate_nl_s") is None:
+        # The channel's size means nothing without its flow rate.
+        for name in ("width_um", "height_um", "z_um", "image_y_sign"):
+            if name in given:
+                raise ActintrackError(f"{FLAGS[name]}: describes the channel flow; give --flow-rate-nl-s too")
+    return records_from_mapping(given)[0]
+
+
+def physics_from_args(args: argparse.Namespace):
+    """The :class:`~actintrack.flow.Physics` of the options given (the record's defaults for the rest)."""
+    from ..flow import records_from_mapping
+
+    return records_from_mapping(flow_physics_given(args))[1]
 
 
 def add_output(parser: argparse.ArgumentParser, parquet: bool = True) -> None:
@@ -92,17 +173,49 @@ def print_result(result: dict, as_json: bool) -> None:
 
 
 def parse_frames(text: str | None) -> slice:
-    """Parse ``A:B`` into a slice; raise a one-line error when malformed."""
-    if text is None:
-        return slice(None)
-    parts = text.split(":")
-    if len(parts) != 2:
-        raise ActintrackError(f"--frames {text!r}: expected A:B, for example 10:200 or :50")
-    try:
-        start, stop = (int(p) if p.strip() else None for p in parts)
-    except ValueError:
-        raise ActintrackError(f"--frames {text!r}: A and B must be whole numbers") from None
-    return slice(start, stop)
+    """``--frames A:B`` as a slice (:func:`actintrack.parsing.parse_frames`); errors name ``--frames``."""
+    from ..parsing import parse_frames as parse
+
+    return parse(text, parameter="--frames")
+
+
+#: Python parameter (library field, campaign key) -> the command line's flag for it.
+FLAGS = {
+    "frames": "--frames", "select_xy_um": "--select", "pixel_size": "--pixel-size",
+    "frame_interval": "--frame-interval",
+    "viscosity_pa_s": "--viscosity", "lp_um": "--lp-um", "temperature_c": "--temperature-c",
+    "diameter_nm": "--diameter-nm", "sigma_length_um": "--sigma-length-um",
+    "sigma_shear_rate_s": "--sigma-shear-rate",
+    "shear_rate_s": "--shear-rate", "flow_rate_nl_s": "--flow-rate-nl-s", "width_um": "--width-um",
+    "height_um": "--height-um", "z_um": "--z-um", "y_um": "--y-um", "stage_csv": "--stage-csv",
+    "stage_y_offset_um": "--stage-y-offset-um", "image_y_sign": "--image-y-sign",
+    "y_from_velocity": "--y-from-velocity", "flow_direction": "--flow-direction",
+    "gradient_sign": "--gradient-sign", "overlay_every": "--overlay-every",
+    "seeds": "--seeds", "n_points": "--n", "seed": "--seed", "sim_strain": "--sim-strain",
+}
+
+
+def as_flags(message: str, parameter: str | None) -> str:
+    """A library message in the command line's words: its Python parameters become flags.
+
+    Only messages that say which parameter they are about (``ActintrackError(...,
+    parameter=...)``) are translated, so a campaign file's keys in an error about
+    that file stay as written.
+
+    Examples
+    --------
+    >>> as_flags("shear_rate_s and flow_rate_nl_s: give one", "shear_rate_s")
+    '--shear-rate and --flow-rate-nl-s: give one'
+    >>> as_flags("viscosity_pa_s in file.toml", None)
+    'viscosity_pa_s in file.toml'
+    """
+    import re
+
+    if parameter is None:
+        return message
+    names = sorted(FLAGS, key=len, reverse=True)
+    pattern = re.compile(r"(?<![\w-])(" + "|".join(map(re.escape, names)) + r")(?![\w])")
+    return pattern.sub(lambda m: FLAGS[m.group(1)], message)
 
 
 def default_out(input_path: Path, suffix: str = "_actintrack") -> Path:

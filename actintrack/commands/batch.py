@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ActintrackError
-from ._options import add_calibration, add_execution, add_output, add_physics, merge_execution
+from ._options import add_calibration, add_execution, add_flow_physics, add_output, flow_physics_given, merge_execution
 
 NAME = "batch"
 HELP = "a campaign of movies: process them in parallel (Dask), resumable; summary table, phase chart, HTML report"
@@ -36,9 +36,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("inputs", nargs="+", metavar="CAMPAIGN.toml|MANIFEST.csv|MOVIE",
                         help="a campaign file, a CSV manifest, or movie files and globs (quote globs)")
     add_calibration(parser)
-    add_physics(parser)
-    # None: "not given", so the campaign file's [defaults] are kept (the built-in defaults are as listed)
-    parser.set_defaults(viscosity=None, lp_um=None, diameter_nm=None, temperature_c=None)
+    add_flow_physics(parser)
     g = parser.add_argument_group("flow (shear rate of each movie; override the campaign's defaults)")
     g.add_argument("--shear-rate", type=float, default=None, metavar="PER_S",
                    help="local shear rate in 1/s, the same for every movie")

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from ..errors import ActintrackError
-from ._options import add_calibration, add_output, add_physics, parse_frames
+from ._options import add_calibration, add_flow_physics, add_output, flow_from_args, parse_frames, physics_from_args
 
 NAME = "compare"
 HELP = "experiment against matched simulations (or two frames tables): alignment, agreement scores, HTML report"
@@ -31,17 +31,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("inputs", nargs="+", type=Path, metavar="INPUT",
                         help="one movie (.tif), or two or more frames tables (.csv/.parquet): "
                              "the first is the reference")
-    g = parser.add_argument_group("local shear rate (give --shear-rate or the channel)")
-    g.add_argument("--shear-rate", type=float, default=None, metavar="PER_S",
-                   help="local shear rate at the filament, 1/s (with tables: turns time_s into strain "
-                        "where a table has none)")
-    g.add_argument("--width-um", type=float, default=150.0, help="channel width W along y, um")
-    g.add_argument("--height-um", type=float, default=500.0, help="channel height H along z, um")
-    g.add_argument("--z-um", type=float, default=150.0, help="observation plane above the bottom wall, um")
-    g.add_argument("--flow-rate-nl-s", type=float, default=None, metavar="NL_S", help="flow rate Q, nL/s")
-    g.add_argument("--y-um", type=float, default=None,
-                   help="filament position across the channel, um from the side wall")
-    add_physics(parser)
+    add_flow_physics(parser)
     g = parser.add_argument_group("matched simulations")
     g.add_argument("--seeds", type=int, default=4, help="number of simulations (independent noise)")
     g.add_argument("--seed", type=int, default=0, help="root seed; each run's seed is a SeedSequence child of it")
@@ -91,7 +81,7 @@ def _label(path: Path) -> str:
 
 def _run_tables(args) -> dict:
     from pipelines.compare import compare_tables, save_summary_json, write_comparison_tables
-    from pipelines.report import write_tables_report
+    from pipelines.compare_report import write_tables_report
 
     from ..outputs import owned_by_stem, staged_output
     from ..tables import read_table
@@ -105,7 +95,7 @@ def _run_tables(args) -> dict:
     if len(set(labels)) != len(labels):
         labels = [f"{lab}[{k}]" for k, lab in enumerate(labels)]
     comparison = compare_tables(frames[0], frames[1:], a_label=labels[0], b_labels=labels[1:],
-                                a_centerlines=lines[0], b_centerlines=lines[1:], shear_rate_s=args.shear_rate)
+                                a_centerlines=lines[0], b_centerlines=lines[1:], shear_rate_s=args.shear_rate_s)
     out = Path(args.out or args.inputs[0].parent / f"{labels[0]}_compare")
     stem = labels[0]
     owns = owned_by_stem(stem, prefixes=(f"{stem}_compare",), names=("report.html",))
@@ -134,9 +124,7 @@ def _run_movie(args) -> dict:
     if args.pixel_units:
         raise ActintrackError("--pixel-units: compare needs lengths in um (mubar depends on L^4); give --pixel-size")
     result = compare_movie(
-        args.inputs[0], shear_rate=args.shear_rate, width_um=args.width_um, height_um=args.height_um,
-        z_um=args.z_um, flow_rate_nl_s=args.flow_rate_nl_s, y_um=args.y_um, viscosity=args.viscosity,
-        lp_um=args.lp_um, diameter_nm=args.diameter_nm, temperature_c=args.temperature_c, seeds=args.seeds,
+        args.inputs[0], flow=flow_from_args(args), physics=physics_from_args(args), seeds=args.seeds,
         seed=args.seed, sim_strain=args.sim_strain, n=args.n, mobility=args.mobility, out=args.out,
         quiet=args.quiet or args.json, pixel_size=args.pixel_size, frame_interval=args.frame_interval,
         channel=args.channel, frames=parse_frames(args.frames) if args.frames else None, process_options=options,
@@ -147,7 +135,9 @@ def _run_movie(args) -> dict:
 def run(args) -> int:
     kind = _kind(list(args.inputs))
     if kind == "tables":
-        movie_only = [name for name, value in (("--flow-rate-nl-s", args.flow_rate_nl_s), ("--y-um", args.y_um))
+        movie_only = [name for name, value in (("--flow-rate-nl-s", args.flow_rate_nl_s), ("--y-um", args.y_um),
+                                               ("--stage-csv", args.stage_csv),
+                                               ("--y-from-velocity", args.y_from_velocity))
                       if value is not None]
         if movie_only:
             raise ActintrackError(f"{', '.join(movie_only)}: only for a movie (tables carry their own strain)")

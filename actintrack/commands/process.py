@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from ..errors import ActintrackError
-from ._options import add_calibration, add_output, add_physics, parse_frames
+from ._options import add_calibration, add_flow_physics, add_output, flow_from_args, parse_frames, physics_from_args
 
 NAME = "process"
 HELP = "centrelines, tracking and shape observables (omega, chi, L_ee, E) of a fluorescence movie"
@@ -34,49 +34,17 @@ def add_arguments(parser) -> None:
     seg, trk = SegmentParams(), TrackParams()
     parser.add_argument("movie", type=Path, help="TIFF / ImageJ / OME-TIFF movie, or a single image")
     add_calibration(parser)
-    add_physics(parser)
+    add_flow_physics(parser)
     add_output(parser, parquet=True)
 
     g = parser.add_argument_group("filament of interest and flow frame")
     g.add_argument("--select", default=None, metavar="X,Y",
                    help="follow the filament whose centre of mass passes nearest to X,Y "
                         "(um in the output frame; px with --pixel-units); default: the longest track")
-    g.add_argument("--shear-rate", type=float, default=None, metavar="PER_S",
-                   help="a constant shear rate (1/s): strain = shear rate x time, and mubar (or give the "
-                        "channel flow below)")
     g.add_argument("--flow-direction", default="+x", choices=["+x", "-x", "+y", "-y"],
                    help="direction of the flow in the image (x right, y up); output x is along the flow")
     g.add_argument("--gradient-sign", type=int, default=1, choices=[1, -1],
                    help="+1: flow speed grows 90 degrees counter-clockwise from the flow direction; -1: the other way")
-
-    g = parser.add_argument_group(
-        "channel flow (local shear rate at the filament; instead of --shear-rate)",
-        "The duct flow of the channel (see `actintrack shear`) at the filament's distance from the side "
-        "wall, found from the stage record, from the filament's speed, or given.")
-    g.add_argument("--width-um", type=float, default=None, metavar="UM",
-                   help="channel width W along the shear gradient (default 150)")
-    g.add_argument("--height-um", type=float, default=None, metavar="UM",
-                   help="channel height H along the optical axis (default 500)")
-    g.add_argument("--z-um", type=float, default=None, metavar="UM",
-                   help="focal plane above the bottom wall (default 150)")
-    g.add_argument("--flow-rate-nl-s", type=float, default=None, metavar="NL_S", help="flow rate Q, nL/s")
-    g.add_argument("--stage-csv", type=Path, default=None, metavar="FILE",
-                   help="stage record: CSV with time_s, stage_x_um, stage_y_um (times on the movie's clock)")
-    g.add_argument("--stage-y-offset-um", type=float, default=None, metavar="UM",
-                   help="with --stage-csv: channel y (um from the side wall) imaged at output y = 0 when the "
-                        "stage reads 0")
-    g.add_argument("--image-y-sign", type=int, default=None, choices=[1, -1],
-                   help="-1 when the stage's y axis points against the output +y (default 1)")
-    g.add_argument("--y-from-velocity", nargs="?", const="lower", default=None, choices=["lower", "upper"],
-                   help="place each filament where the flow moves at its median speed along the flow (with "
-                        "--stage-csv, the stage's motion is added); optional side of the centre line "
-                        "(default lower; |du/dy| is the same on both)")
-    g.add_argument("--y-um", type=float, default=None, metavar="UM",
-                   help="a fixed distance of the filament from the side wall")
-    g.add_argument("--sigma-length-um", type=float, default=None, metavar="UM",
-                   help="uncertainty of L for mubar_err (default 0.5)")
-    g.add_argument("--sigma-shear-rate", type=float, default=None, metavar="PER_S",
-                   help="uncertainty of the shear rate for strain_err and mubar_err (default 0.1)")
 
     g = parser.add_argument_group("segmentation (pixels)")
     g.add_argument("--blur-sigma", type=float, default=seg.blur_sigma_px, metavar="PX", help="Gaussian blur sigma")
@@ -116,14 +84,9 @@ def add_arguments(parser) -> None:
 
 
 def _parse_select(text):
-    if text is None:
-        return None
-    parts = text.replace(";", ",").split(",")
-    try:
-        x, y = (float(p) for p in parts)
-    except ValueError:
-        raise ActintrackError(f"--select {text!r}: expected X,Y (two numbers), for example 12.5,8") from None
-    return (x, y)
+    from ..parsing import parse_xy
+
+    return parse_xy(text, parameter="--select")
 
 
 def _overrides(args) -> dict:
@@ -162,23 +125,10 @@ def _overrides(args) -> dict:
         out["max_displacement_px"] = args.max_displacement
     if args.max_gap is not None:
         out["max_gap_frames"] = args.max_gap
-    out.update(lp_um=args.lp_um, shear_rate_s=args.shear_rate, flow_direction=args.flow_direction,
+    out.update(flow_direction=args.flow_direction,
                gradient_sign=args.gradient_sign, select_xy_um=_parse_select(args.select),
                overlay_format=args.overlay_format, overlay_every=args.overlay_every,
-               overlay_crop=not args.overlay_full_frame,
-               viscosity_pa_s=args.viscosity, diameter_nm=args.diameter_nm, temperature_c=args.temperature_c)
-    channel = {"width_um": args.width_um, "height_um": args.height_um, "z_um": args.z_um,
-               "flow_rate_nl_s": args.flow_rate_nl_s, "stage_csv": args.stage_csv,
-               "stage_y_offset_um": args.stage_y_offset_um, "image_y_sign": args.image_y_sign,
-               "y_from_velocity": args.y_from_velocity, "y_um": args.y_um,
-               "sigma_length_um": args.sigma_length_um, "sigma_shear_rate_s": args.sigma_shear_rate}
-    if args.flow_rate_nl_s is None:
-        # The channel's size means nothing without its flow rate (process_movie checks the rest).
-        for option, key in (("--width-um", "width_um"), ("--height-um", "height_um"), ("--z-um", "z_um"),
-                            ("--image-y-sign", "image_y_sign")):
-            if channel[key] is not None:
-                raise ActintrackError(f"{option}: describes the channel flow; give --flow-rate-nl-s too")
-    out.update({k: v for k, v in channel.items() if v is not None})
+               overlay_crop=not args.overlay_full_frame)
     return out
 
 
@@ -189,7 +139,8 @@ def run(args) -> int:
     result = process_movie(
         args.movie, out=args.out, pixel_size=args.pixel_size, frame_interval=args.frame_interval,
         pixel_units=args.pixel_units, channel=args.channel, z=args.z, frames=frames, quiet=args.quiet or args.json,
-        parquet=args.parquet, overlay=not args.no_overlay, corrections=args.corrections, **_overrides(args))
+        parquet=args.parquet, overlay=not args.no_overlay, corrections=args.corrections,
+        flow=flow_from_args(args), physics=physics_from_args(args), **_overrides(args))
     summary = result.summary()
     if args.json:
         print(json.dumps(_nan_to_none(summary), allow_nan=False))

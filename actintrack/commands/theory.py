@@ -36,7 +36,7 @@ def _positive(option, value):
 
 
 def run(args) -> int:
-    from simulation import theory  # scipy is imported only when the command runs
+    from .. import theory  # scipy is imported only when the command runs
 
     _positive("--length-um", args.length_um)
     _positive("--diameter-nm", args.diameter_nm)

@@ -1,0 +1,119 @@
+"""The physics stage of ``process``: from the image stage's tables to strain, mubar and turns.
+
+:func:`physics_stage` takes the frames and centrelines tables of the image
+stage (:func:`actintrack.process.image_stage`, or a stored run) with a
+:class:`~actintrack.flow.Flow` and a :class:`~actintrack.flow.Physics`, and
+returns the frames table with the flow columns (:func:`actintrack.flow.flow_columns`)
+and the turns table of filament 0 (:func:`actintrack.turns.classify_turns`),
+with what meta.json records of both. Nothing is read or written here: the
+caller writes the tables once. ``batch`` reruns only this stage when a
+movie's image-stage inputs are unchanged. See docs/process.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from .flow import Flow, FlowPlan, Physics, flow_columns
+from .turns import TurnParams
+
+__all__ = ["PhysicsStageResult", "physics_stage", "turns_meta"]
+
+
+@dataclass
+class PhysicsStageResult:
+    """What :func:`physics_stage` returns.
+
+    Attributes
+    ----------
+    frames : DataFrame
+        The frames table with the flow columns (when a shear rate is known).
+    turns : DataFrame or None
+        Turns of filament 0 (None with lengths in px: fold radius and V_snake need um).
+    meta : dict
+        ``flow`` (the source, filament 0's medians, warnings), ``turns`` (the
+        classification's parameters) and ``turns_result`` (what was found).
+    """
+
+    frames: pd.DataFrame
+    turns: pd.DataFrame | None
+    meta: dict
+
+
+def physics_stage(frames: pd.DataFrame, centerlines: pd.DataFrame | None, *, flow: Flow | None = None,
+                  physics: Physics | None = None, turns: TurnParams | None = None, length_unit: str = "um",
+                  frame_interval_s: float | None = 1.0, plan: FlowPlan | None = None) -> PhysicsStageResult:
+    """Flow columns, mubar and turns of the image stage's tables.
+
+    Parameters
+    ----------
+    frames, centerlines : DataFrame
+        The image stage's tables (a stored ``<stem>_frames.csv`` may be
+        passed again: its flow columns are recomputed).
+    flow : Flow, optional
+        Where the shear rate comes from (default: none known).
+    physics : Physics, optional
+        Viscosity, lp, temperature, diameter (default :class:`Physics`).
+    turns : TurnParams, optional
+        Thresholds of the turn classification.
+    length_unit : {"um", "px"}
+        The tables' length unit (no mubar and no turns in px).
+    frame_interval_s : float or None
+        The movie's frame interval (None: unknown; a stage record or
+        ``y_from_velocity`` then raise).
+    plan : FlowPlan, optional
+        A plan already prepared (its stage record read) for ``flow``.
+
+    Examples
+    --------
+    A straight filament, three frames half a second apart, in a constant shear rate:
+
+    >>> import numpy as np
+    >>> from actintrack import tables
+    >>> line = np.column_stack([np.linspace(0.0, 10.0, 30), np.zeros(30)])
+    >>> frames = tables.frames_table([tables.frame_row(k, 0, line, time_s=0.5 * k, strain=float("nan"),
+    ...                                                lp_um=17.0) for k in range(3)])
+    >>> result = physics_stage(frames, None, flow=Flow(shear_rate_s=2.0))
+    >>> result.frames["strain"].tolist(), result.meta["flow"]["source"], len(result.turns)
+    ([0.0, 1.0, 2.0], 'constant', 0)
+    """
+    physics = physics or Physics()
+    turns = turns or TurnParams()
+    if plan is None:
+        flow = flow or Flow()
+        flow.validate()
+        physics.validate()
+        plan = FlowPlan.prepare(flow, length_unit, frame_interval_s)
+    frames = _without_flow_columns(frames)
+    frames, flow_info = flow_columns(frames, plan, physics, length_unit)
+    turns_df = None
+    if length_unit == "um":
+        from .turns import classify_turns
+
+        turns_df = classify_turns(frames, centerlines, turns, filament=0)
+    meta = {"flow": flow_info, **turns_meta(turns_df, turns, length_unit)}
+    return PhysicsStageResult(frames=frames, turns=turns_df, meta=meta)
+
+
+def _without_flow_columns(frames: pd.DataFrame) -> pd.DataFrame:
+    """The image stage's columns only (a stored table with flow columns gets them recomputed)."""
+    from .shear import FLOW_COLUMNS
+
+    extra = [c for c in (*FLOW_COLUMNS, "channel_y_um", "flow_velocity_um_s") if c in frames.columns and c != "strain"]
+    return frames.drop(columns=extra) if extra else frames
+
+
+def turns_meta(turns_df: pd.DataFrame | None, params: TurnParams, unit: str) -> dict:
+    """``turns`` (the classification's parameters) and ``turns_result`` (what was found, or why nothing was)."""
+    from .turns import turn_params_dict
+
+    if turns_df is None:
+        return {"turns": None, "turns_result": {
+            "written": False,
+            "reason": "lengths in px (no pixel size): the turn measures (fold radius, V_snake) need um"}}
+    complete = turns_df[turns_df["complete"].astype(bool)] if "complete" in turns_df else turns_df
+    return {"turns": turn_params_dict(params), "turns_result": {
+        "written": True, "filament": 0, "n_turns": int(len(turns_df)), "n_complete": int(len(complete)),
+        "regime_counts_complete": {str(k): int(v) for k, v in complete["regime"].value_counts().items()}}}
