@@ -23,8 +23,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from .errors import ActintrackError
 
 __all__ = ["Physics", "Flow", "SHEAR_SOURCES", "FlowPlan", "flow_columns", "records_from_mapping",
@@ -241,7 +239,7 @@ class Flow:
         height = _positive("height_um", self.height_um)
         z = _number("z_um", self.z_um)
         if not 0.0 <= z <= height:
-            raise ActintrackError(f"z_um {z:g}: the focal plane must lie inside the channel (0..{height:g} um)",
+            raise ActintrackError(f"z_um {z:g}: outside the channel (the focal plane lies at 0..{height:g} um)",
                                   parameter="z_um")
         if self.stage_y_offset_um is not None:
             _number("stage_y_offset_um", self.stage_y_offset_um)
@@ -377,6 +375,7 @@ class FlowPlan:
 
 
 def _nan_track(index):
+    import numpy as np
     import pandas as pd
 
     nan = np.full(len(index), np.nan)
@@ -384,6 +383,8 @@ def _nan_track(index):
 
 
 def _nanmedian(values) -> float:
+    import numpy as np
+
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     return float(np.median(v)) if v.size else float("nan")
@@ -391,6 +392,7 @@ def _nanmedian(values) -> float:
 
 def _local_rates(frames_df, plan: FlowPlan, warnings_out: list):
     """The shear rate of every row (a number or an array) and the position columns (or None)."""
+    import numpy as np
     import pandas as pd
 
     from .shear import shear_rate_along_track
@@ -438,6 +440,8 @@ def flow_columns(frames_df, plan: FlowPlan, physics: Physics, length_unit: str =
     >>> out["strain"].tolist(), info["source"]
     ([0.0, 1.0], 'constant')
     """
+    import numpy as np
+
     if plan.source is None:
         return frames_df, {"source": None, "note": "no shear rate given: strain and mubar are NaN"}
     flow = plan.flow

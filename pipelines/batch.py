@@ -92,6 +92,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from actintrack.errors import ActintrackError
+from actintrack.flow import FLOW_FIELDS, PHYSICS_FIELDS, Flow, Physics, records_from_mapping
 
 from .execution import (RunReport, Task, TaskContext, read_error, read_result, run_tasks, safe_name, task_key,
                         to_jsonable)
@@ -124,7 +125,7 @@ __all__ = [
 
 #: Part of every task's key: bump it when the per-movie computation changes in a way
 #: that invalidates stored results (a re-run then redoes every movie).
-BATCH_TASK_VERSION = 1
+BATCH_TASK_VERSION = 2  # 2: settings hold the Flow and Physics records (actintrack.flow)
 
 _RESULTS_DIR = "movies"
 _STEM = "campaign"
@@ -140,6 +141,10 @@ _FLOW_EXTRA = ("channel_y_um", "flow_velocity_um_s")
 @dataclasses.dataclass(frozen=True)
 class MovieSettings:
     """Everything a campaign knows about one movie (recorded in its meta.json).
+
+    The flow and the physics are the records :class:`actintrack.flow.Flow`
+    and :class:`actintrack.flow.Physics`, held as they are; a campaign file's
+    keys are their field names (and the fields below), one to one.
 
     Attributes
     ----------
@@ -157,35 +162,11 @@ class MovieSettings:
         Z plane of a file with Z and T axes.
     frames : str or None
         Frames processed, ``"A:B"`` (Python slice).
-    shear_rate : float or None
-        Local shear rate (1/s), when known directly.
-    flow_rate_nl_s : float or None
-        Flow rate through the channel (nL/s).
-    width_um, height_um, z_um : float
-        Channel width (along the gradient, y), height (along the optical axis)
-        and height of the observation plane above the bottom wall (um).
-    y_um : float or None
-        Filament's distance from the side wall at y = 0 (um), when fixed.
-    stage_csv : str or None
-        Stage record (``time_s, stage_x_um, stage_y_um``); ``{stem}`` in a
-        campaign file stands for the movie's file stem.
-    stage_y_offset_um : float or None
-        Channel y of the stage origin (um), for positions from the stage record.
-    image_y_sign : int
-        +1 or -1: sign of the image's y along the stage's y.
-    y_from_velocity : {"lower", "upper"} or None
-        Place the filament from its mean speed, on this side of the centre line.
-    viscosity : float
-        Solvent viscosity (Pa s).
-    lp_um : float
-        Persistence length (um): ``B = kB T lp``, ``lp/L`` and ``energy_kT``.
-    temperature_c : float
-        Temperature (C).
-    diameter_nm : float
-        Filament diameter (nm), for ``c``.
-    sigma_length_um, sigma_shear_rate_s : float
-        1-sigma uncertainties of the length (um) and of the shear rate (1/s)
-        propagated into mubar and mubar/c.
+    flow : Flow
+        Where the local shear rate comes from (``stage_csv``: ``{stem}`` in a
+        campaign file stands for the movie's file stem).
+    physics : Physics
+        Viscosity, lp, temperature, diameter and their uncertainties.
     flow_direction : {"+x", "-x", "+y", "-y"}
         Direction of the flow in the image.
     gradient_sign : int
@@ -200,6 +181,15 @@ class MovieSettings:
         ``max_gap_frames``, ...).
     turns : dict
         Fields of :class:`actintrack.turns.TurnParams` to change.
+
+    Examples
+    --------
+    >>> from actintrack.flow import Flow
+    >>> s = MovieSettings(path="/data/m.tif", flow=Flow(flow_rate_nl_s=5.0, y_um=40.0))
+    >>> s.shear_source, s.physics.viscosity_pa_s
+    ('channel_y', 0.0056)
+    >>> MovieSettings.from_flat({"path": "/data/m.tif", "shear_rate_s": 2.0}).flow.shear_rate_s
+    2.0
     """
 
     path: str
@@ -209,22 +199,8 @@ class MovieSettings:
     channel: int | None = None
     z: int | None = None
     frames: str | None = None
-    shear_rate: float | None = None
-    flow_rate_nl_s: float | None = None
-    width_um: float = 150.0
-    height_um: float = 500.0
-    z_um: float = 150.0
-    y_um: float | None = None
-    stage_csv: str | None = None
-    stage_y_offset_um: float | None = None
-    image_y_sign: int = 1
-    y_from_velocity: str | None = None
-    viscosity: float = 5.6e-3
-    lp_um: float = 17.0
-    temperature_c: float = 20.0
-    diameter_nm: float = 8.0
-    sigma_length_um: float = 0.5
-    sigma_shear_rate_s: float = 0.1
+    flow: Flow = dataclasses.field(default_factory=Flow)
+    physics: Physics = dataclasses.field(default_factory=Physics)
     flow_direction: str = "+x"
     gradient_sign: int = 1
     select: tuple | None = None
@@ -234,31 +210,33 @@ class MovieSettings:
 
     @property
     def shear_source(self) -> str:
-        """How the shear rate is found: ``given``, ``duct_y``, ``duct_stage``, ``duct_velocity`` or ``none``."""
-        if self.shear_rate is not None:
-            return "given"
-        if self.flow_rate_nl_s is None:
-            return "none"
-        if self.y_um is not None:
-            return "duct_y"
-        if self.y_from_velocity is not None:
-            return "duct_velocity"
-        if self.stage_y_offset_um is not None:
-            return "duct_stage"
-        return "none"
-
-    def geometry(self):
-        """The :class:`actintrack.shear.ChannelGeometry` (needs ``flow_rate_nl_s``)."""
-        from actintrack.shear import ChannelGeometry
-
-        return ChannelGeometry(width_um=self.width_um, height_um=self.height_um, z_um=self.z_um,
-                               flow_rate_nl_s=self.flow_rate_nl_s)
+        """How the shear rate is found (:data:`actintrack.flow.SHEAR_SOURCES`), ``none`` when it is not."""
+        return self.flow.source or "none"
 
     def as_dict(self) -> dict:
         return to_jsonable(dataclasses.asdict(self))
 
+    @classmethod
+    def from_dict(cls, record: Mapping) -> "MovieSettings":
+        """The settings of :meth:`as_dict` (a task's parameters) again."""
+        record = dict(record)
+        record["flow"] = Flow(**record.get("flow") or {})
+        record["physics"] = Physics(**record.get("physics") or {})
+        if record.get("select") is not None:
+            record["select"] = tuple(record["select"])
+        return cls(**record)
 
-_FIELDS = {f.name for f in dataclasses.fields(MovieSettings)}
+    @classmethod
+    def from_flat(cls, values: Mapping) -> "MovieSettings":
+        """The settings of one flat layer of keys (a campaign entry): the records' fields are theirs."""
+        flow, physics = records_from_mapping(values)
+        own = {k: v for k, v in values.items() if k in _OWN_FIELDS}
+        return cls(**own, flow=flow, physics=physics)
+
+
+_OWN_FIELDS = {f.name for f in dataclasses.fields(MovieSettings)} - {"flow", "physics"}
+#: Keys of a campaign entry: the settings' own fields and those of its two records.
+_FIELDS = _OWN_FIELDS | set(FLOW_FIELDS) | set(PHYSICS_FIELDS)
 #: Ways of placing the filament across the channel: a layer that sets one replaces the others.
 _POSITION_KEYS = ("y_um", "stage_y_offset_um", "y_from_velocity")
 #: Keys that mean "find the shear rate from the duct flow".
@@ -405,15 +383,15 @@ def _turn_fields() -> set:
 
 def _check_value(where: str, key: str, value):
     """Validate and normalise one setting (``where`` names the file and entry for errors)."""
-    if key in ("pixel_size", "frame_interval", "viscosity", "lp_um", "diameter_nm", "width_um", "height_um",
+    if key in ("pixel_size", "frame_interval", "viscosity_pa_s", "lp_um", "diameter_nm", "width_um", "height_um",
                "flow_rate_nl_s"):
         return _as_float(where, key, value, positive=True, allow_none=key in ("pixel_size", "frame_interval",
                                                                                "flow_rate_nl_s"))
-    if key in ("shear_rate", "y_um", "stage_y_offset_um", "z_um"):
+    if key in ("shear_rate_s", "y_um", "stage_y_offset_um", "z_um"):
         return _as_float(where, key, value, allow_none=key != "z_um")
     if key in ("temperature_c",):
         return _as_float(where, key, value, allow_none=False)
-    if key in ("sigma_length_um", "sigma_shear_rate_s"):
+    if key in ("sigma_length_um", "sigma_shear_rate_s", "sigma_y_um", "sigma_lp_um"):
         v = _as_float(where, key, value, allow_none=False)
         if v < 0:
             raise ActintrackError(f"{_where(where, key)}: must be >= 0, got {value!r}")
@@ -448,8 +426,10 @@ def _check_value(where: str, key: str, value):
 def _check_layer(layer: Mapping, where: str, base_dir: Path | None, *, allow=None) -> dict:
     """Validate a layer of settings (a table of a campaign file, a CSV row, options)."""
     out = {}
+    from actintrack.flow import canonical_key
+
     for key, value in layer.items():
-        key = str(key).replace("-", "_")
+        key = canonical_key(str(key).replace("-", "_"), where)  # old spellings: a DeprecationWarning
         if allow is not None and key not in allow:
             raise ActintrackError(f"{_where(where, key)}: not allowed here (allowed: {', '.join(allow)})")
         if key == "channel_config":
@@ -474,8 +454,8 @@ def _merge(base: dict, layer: dict) -> dict:
         for k in _POSITION_KEYS:
             if k not in layer:
                 merged.pop(k, None)
-    if any(layer.get(k) is not None for k in _DUCT_KEYS) and layer.get("shear_rate") is None:
-        merged.pop("shear_rate", None)
+    if any(layer.get(k) is not None for k in _DUCT_KEYS) and layer.get("shear_rate_s") is None:
+        merged.pop("shear_rate_s", None)
     for key, value in layer.items():
         if key in ("process", "turns"):
             merged[key] = {**merged.get(key, {}), **value}
@@ -606,8 +586,8 @@ def _settings_for(path: Path, layers: Sequence[dict]) -> MovieSettings:
     unknown = set(merged) - _FIELDS
     if unknown:  # cannot happen after _check_layer; kept as a guard for API callers
         raise ActintrackError(f"unknown settings: {', '.join(sorted(unknown))}")
-    settings = MovieSettings(**merged)
-    if settings.stage_y_offset_um is not None and not settings.stage_csv:
+    settings = MovieSettings.from_flat(merged)
+    if settings.flow.stage_y_offset_um is not None and not settings.flow.stage_csv:
         raise ActintrackError(f"{path.name}: stage_y_offset_um needs a stage_csv (the stage record)")
     return settings
 
@@ -859,14 +839,15 @@ def campaign_tasks(campaign: Campaign, out_dir) -> list[Task]:
             movie = Path(settings.path)
             checksum, size = cache.checksum(movie)
             stage = None
-            if settings.stage_csv:
-                stage_path = Path(settings.stage_csv)
+            if settings.flow.stage_csv:
+                stage_path = Path(settings.flow.stage_csv)
                 # a missing stage record fails this movie only (its task reports it), not the campaign
                 checksum_stage = cache.checksum(stage_path)[0] if stage_path.is_file() else None
                 stage = {"path": str(stage_path), "checksum": checksum_stage}
             record = settings.as_dict()
             image_inputs = {"version": BATCH_TASK_VERSION, "checksum": checksum, "parquet": campaign.parquet,
-                            **{k: record[k] for k in _IMAGE_KEYS}}
+                            **{k: record[k] for k in _IMAGE_KEYS if k in record},
+                            "lp_um": record["physics"]["lp_um"]}  # energy_kT of the image stage
             image_key = task_key(image_inputs)
             params = {
                 "version": BATCH_TASK_VERSION,
@@ -881,8 +862,9 @@ def campaign_tasks(campaign: Campaign, out_dir) -> list[Task]:
             keyed = {k: v for k, v in params.items() if k not in ("previous",)}
             keyed = dict(keyed, movie={"checksum": checksum},
                          stage=None if stage is None else {"checksum": stage["checksum"]},
-                         settings={k: v for k, v in record.items()
-                                   if k not in ("path", "stage_csv", *_COSMETIC_KEYS)})
+                         settings={**{k: v for k, v in record.items() if k not in ("path", *_COSMETIC_KEYS)},
+                                   # the stage record is keyed by its checksum, not by where it lies
+                                   "flow": {k: v for k, v in record["flow"].items() if k != "stage_csv"}})
             tasks.append(Task(name=name, params=params, key=task_key(keyed)))
     finally:
         cache.save()
@@ -934,32 +916,6 @@ def _reuse_image_stages(params: Mapping, workdir: Path, stem: str):
     return frames, centerlines, meta
 
 
-def _shear_rates(settings: MovieSettings, frames, stage) -> tuple:
-    """Per-row shear rate (1/s), channel y and flow velocity (NaN where unknown) for a frames table."""
-    import numpy as np
-
-    from actintrack.shear import shear_rate_along_track
-
-    n = len(frames)
-    nan = np.full(n, np.nan)
-    source = settings.shear_source
-    if source == "given":
-        return np.full(n, float(settings.shear_rate)), nan, nan
-    if source == "none":
-        return nan, nan, nan
-    geometry = settings.geometry()
-    if source == "duct_y":
-        y = float(settings.y_um)
-        if not 0 <= y <= geometry.width_um:
-            raise ActintrackError(f"y_um {y:g}: outside the channel (0..{geometry.width_um:g} um)")
-        return (np.full(n, float(geometry.shear_rate(y))), np.full(n, y), np.full(n, float(geometry.velocity(y))))
-    track = shear_rate_along_track(frames, geometry, stage=stage, stage_y_offset_um=settings.stage_y_offset_um,
-                                   image_y_sign=settings.image_y_sign,
-                                   y_from_velocity_side=settings.y_from_velocity)
-    return (track["shear_rate_s"].to_numpy(float), track["channel_y_um"].to_numpy(float),
-            track["flow_velocity_um_s"].to_numpy(float))
-
-
 def _nanmedian(values) -> float:
     import numpy as np
 
@@ -982,12 +938,13 @@ def _turn_physics(turns, frames, settings: MovieSettings, length_um: float):
         inside = (frame_no >= a) & (frame_no <= b)
         rates.append(_nanmedian(rate[inside]))
     rates = np.asarray(rates, dtype=float)
-    numbers = elasto_viscous_number(np.full(len(turns), length_um), rates, settings.viscosity, settings.lp_um,
-                                    settings.temperature_c, settings.diameter_nm, settings.sigma_length_um,
-                                    settings.sigma_shear_rate_s)
+    physics = settings.physics
+    numbers = elasto_viscous_number(np.full(len(turns), length_um), rates, physics.viscosity_pa_s, physics.lp_um,
+                                    physics.temperature_c, physics.diameter_nm, physics.sigma_length_um,
+                                    settings.flow.sigma_shear_rate_s)
     out = turns.copy()
     out["length_um"] = length_um
-    out["lp_over_l"] = settings.lp_um / length_um if length_um > 0 else np.nan
+    out["lp_over_l"] = physics.lp_um / length_um if length_um > 0 else np.nan
     out["shear_rate_s"] = rates
     for name in ("mubar", "mubar_err", "c", "mubar_over_c", "mubar_over_c_err"):
         out[name] = np.asarray(getattr(numbers, name), dtype=float) * np.ones(len(turns))
@@ -1086,52 +1043,52 @@ def process_campaign_movie(context: TaskContext) -> dict:
     import numpy as np
 
     from actintrack import tables
-    from actintrack.shear import add_flow_columns, read_stage_csv
-    from actintrack.turns import TurnParams, classify_turns, turn_params_dict
+    from actintrack.flow import FlowPlan
+    from actintrack.physics_stage import physics_stage
+    from actintrack.turns import TurnParams, turn_params_dict
 
     params = context.params
-    settings = MovieSettings(**{**params["settings"],
-                                "select": tuple(params["settings"]["select"]) if params["settings"]["select"]
-                                else None})
+    settings = MovieSettings.from_dict(params["settings"])
     movie = Path(params["movie"]["path"])
     stem = movie.stem
     workdir = context.workdir
     parquet = bool(params.get("parquet"))
-    stage = None
-    if params.get("stage"):  # read first: a bad stage record fails the movie before any image work
-        if params["stage"]["checksum"] is None:
-            raise ActintrackError(f"{params['stage']['path']}: no such stage file (stage_csv of {movie.name})")
-        stage = read_stage_csv(params["stage"]["path"])
+    flow, physics, turn_params = settings.flow, settings.physics, TurnParams(**settings.turns)
+    if params.get("stage") and params["stage"]["checksum"] is None:
+        # checked first: a missing stage record fails the movie before any image work
+        raise ActintrackError(f"{params['stage']['path']}: no such stage file (stage_csv of {movie.name})")
     reused = _reuse_image_stages(params, workdir, stem)
     if reused is None:
         from actintrack.process import process_movie
 
-        physics = {"viscosity_pa_s": settings.viscosity, "lp_um": settings.lp_um,
-                   "diameter_nm": settings.diameter_nm, "temperature_c": settings.temperature_c}
+        # process runs both stages once: the flow columns and the turns come with its tables.
         result = process_movie(movie, out=workdir, pixel_size=settings.pixel_size,
                                frame_interval=settings.frame_interval, channel=settings.channel, z=settings.z,
                                frames=settings.frames, quiet=True, parquet=parquet, overlay=settings.overlay,
-                               physics=physics, lp_um=settings.lp_um, flow_direction=settings.flow_direction,
+                               flow=flow, physics=physics, turns=turn_params, flow_direction=settings.flow_direction,
                                gradient_sign=settings.gradient_sign, select=settings.select, **settings.process)
-        frames, centerlines, meta = result.frames, result.centerlines, dict(result.meta)
+        frames, centerlines, meta, turns = result.frames, result.centerlines, dict(result.meta), result.turns
         image_stages = "computed"
+        frames_path = Path(result.paths["frames"])
     else:
+        # Only the physics stage again, on the earlier run's image-stage tables.
         frames, centerlines, meta = reused
+        if meta["calibration"].get("length_unit") != "um":
+            raise ActintrackError(f"{movie}: no pixel size (give pixel_size): mubar needs lengths in um")
+        plan = FlowPlan.prepare(flow, "um", meta["calibration"].get("frame_interval_s"))
+        physical = physics_stage(frames, centerlines, physics=physics, turns=turn_params, plan=plan)
+        frames, turns = physical.frames, physical.turns
+        meta.update(physical.meta)
+        frames_path = tables.write_table(frames, workdir / f"{stem}_frames.csv", parquet)
         image_stages = "reused"
     if meta["input"].get("checksum") != params["movie"]["checksum"]:
         raise ActintrackError(f"{movie}: the file changed while the campaign ran (checksum differs); run again")
     if meta["calibration"].get("length_unit") != "um":
         raise ActintrackError(f"{movie}: no pixel size (give pixel_size): mubar needs lengths in um")
-
-    rate, channel_y, velocity = _shear_rates(settings, frames, stage)
-    frames = add_flow_columns(frames, rate, viscosity_pa_s=settings.viscosity, lp_um=settings.lp_um,
-                              temperature_c=settings.temperature_c, diameter_nm=settings.diameter_nm,
-                              sigma_length_um=settings.sigma_length_um,
-                              sigma_shear_rate_s=settings.sigma_shear_rate_s)
-    frames["channel_y_um"] = channel_y
-    frames["flow_velocity_um_s"] = velocity
-    turn_params = TurnParams(**settings.turns)
-    turns = classify_turns(frames, centerlines, turn_params)
+    if "shear_rate_s" not in frames:  # no way to find the shear rate: NaN columns, flagged no_shear_rate
+        frames = frames.assign(shear_rate_s=np.nan, mubar=np.nan)
+    if "channel_y_um" not in frames:
+        frames = frames.assign(channel_y_um=np.nan, flow_velocity_um_s=np.nan)
 
     interest = frames[frames["filament"] == 0]
     ok = interest[interest["status"] == "ok"]
@@ -1140,7 +1097,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
     length = float(np.median(lengths)) if lengths.size else float("nan")
     turns = _turn_physics(turns, frames, settings, length)
 
-    frames_path = tables.write_table(frames, workdir / f"{stem}_frames.csv", parquet)
+    # The turns gain the campaign's per-turn columns (local shear rate, mubar): written once more.
     turns_path = tables.write_table(turns, workdir / f"{stem}_turns.csv", parquet)
 
     frame_interval = meta["calibration"].get("frame_interval_s")
@@ -1153,8 +1110,8 @@ def process_campaign_movie(context: TaskContext) -> dict:
               if finite_rates.size and movie_rate > 0 else 0.0)
     from actintrack.shear import elasto_viscous_number
 
-    numbers = elasto_viscous_number(length, movie_rate, settings.viscosity, settings.lp_um, settings.temperature_c,
-                                    settings.diameter_nm, settings.sigma_length_um, settings.sigma_shear_rate_s)
+    numbers = elasto_viscous_number(length, movie_rate, physics.viscosity_pa_s, physics.lp_um, physics.temperature_c,
+                                    physics.diameter_nm, physics.sigma_length_um, flow.sigma_shear_rate_s)
     complete = turns[turns["complete"].astype(bool)] if len(turns) else turns
     counts = {str(k): int(v) for k, v in complete["regime"].value_counts().items()} if len(complete) else {}
     classified = {r: counts.get(r, 0) for r in ("tumble", "C", "U", "S")}
@@ -1170,7 +1127,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
         "status_counts": {str(k): int(v) for k, v in interest["status"].value_counts().items()},
         "length_um": length,
         "length_iqr_um": float(q75 - q25),
-        "lp_over_l": settings.lp_um / length if length > 0 else float("nan"),
+        "lp_over_l": physics.lp_um / length if length > 0 else float("nan"),
         "shear_source": settings.shear_source,
         "shear_rate_s": movie_rate,
         "shear_rate_spread": spread,
@@ -1206,9 +1163,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
     meta.pop("written_utc", None)
     meta["outputs"] = outputs
     meta["out"] = params["previous"]  # the task's folder is renamed into place there when the task returns
-    meta["physics"] = {"viscosity_pa_s": settings.viscosity, "lp_um": settings.lp_um,
-                       "diameter_nm": settings.diameter_nm, "temperature_c": settings.temperature_c,
-                       "shear_rate_s": movie_rate, "shear_source": settings.shear_source}
+    meta["physics"] = {**physics.as_dict(), "shear_rate_s": movie_rate, "shear_source": settings.shear_source}
     meta["turns"] = turn_params_dict(turn_params)
     meta["batch"] = {"task": context.task.name, "task_key": context.task.key, "settings": settings.as_dict(),
                      "stage": params.get("stage"), "image_key": params["image_key"], "image_stages": image_stages,
@@ -1438,10 +1393,11 @@ def collect_campaign(out_dir, tasks: Sequence[Task]) -> tuple["pd.DataFrame", "p
     for task in tasks:
         record = read_result(out, task.name, _RESULTS_DIR)
         current = record is not None and record.get("status") == "ok" and record.get("key") == task.key
-        settings = task.params["settings"]
-        base = {"movie": task.name, "file": task.params["movie"]["path"], "label": settings.get("label", ""),
-                "source": "experiment", "lp_um": settings["lp_um"], "viscosity_pa_s": settings["viscosity"],
-                "shear_source": MovieSettings(**{**settings, "select": None}).shear_source, "error": None}
+        settings = MovieSettings.from_dict(task.params["settings"])
+        base = {"movie": task.name, "file": task.params["movie"]["path"], "label": settings.label,
+                "source": "experiment", "lp_um": settings.physics.lp_um,
+                "viscosity_pa_s": settings.physics.viscosity_pa_s, "shear_source": settings.shear_source,
+                "error": None}
         if not current:
             error = read_error(out, task.name)
             base["run_status"] = "failed" if error else "missing"

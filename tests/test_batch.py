@@ -30,6 +30,7 @@ import pytest
 from actintrack import render, synthetic
 from actintrack.errors import ActintrackError
 from actintrack.shear import duct_shear_rate
+from actintrack.flow import Flow
 from pipelines.batch import (MovieSettings, campaign_figures, fit_power_law, load_campaign, read_sweep_thermal,
                              read_sweep_turns,
                              run_batch)
@@ -91,7 +92,7 @@ def _render_movies(folder: Path) -> dict:
 
 
 def _campaign_text(stage_offset: float, c_shear_override: float | None = None) -> str:
-    c_entry = (f"shear_rate = {c_shear_override}\n" if c_shear_override is not None else
+    c_entry = (f"shear_rate_s = {c_shear_override}\n" if c_shear_override is not None else
                f'flow_rate_nl_s = {C_FLOW["flow_rate_nl_s"]}\nstage_csv = "movies/{{stem}}_stage.csv"\n'
                f"stage_y_offset_um = {stage_offset!r}\n")
     return f"""
@@ -101,24 +102,24 @@ title = "rendered test campaign"
 [defaults]
 pixel_size = {PIXEL_SIZE_UM}
 frame_interval = {FRAME_INTERVAL_S}
-viscosity = {VISCOSITY}
+viscosity_pa_s = {VISCOSITY}
 lp_um = {LP_UM}
 width_um = {CHANNEL["width_um"]}
 height_um = {CHANNEL["height_um"]}
 z_um = {CHANNEL["z_um"]}
-shear_rate = 1.0
+shear_rate_s = 1.0
 
 [[movies]]
 path = "movies/*.tif"
 
 [[movies]]
 path = "movies/tumble_short.tif"
-shear_rate = {GIVEN_SHEAR["tumble_short"]}
+shear_rate_s = {GIVEN_SHEAR["tumble_short"]}
 label = "short rod"
 
 [[movies]]
 path = "movies/tumble_long.tif"
-shear_rate = {GIVEN_SHEAR["tumble_long"]}
+shear_rate_s = {GIVEN_SHEAR["tumble_long"]}
 
 [[movies]]
 path = "movies/c_buckle.tif"
@@ -184,8 +185,8 @@ def test_summary_has_the_right_regimes_and_mubar(finished):
         assert movie["tumbling_frequency_hz"] == pytest.approx(1.0 / (n_frames * FRAME_INTERVAL_S), rel=1e-9)
         assert movie["ok_fraction"] >= 0.8 and movie["quality"] == "ok"
     assert movies.loc["tumble_short", "label"] == "short rod"
-    assert movies.loc["c_buckle", "shear_source"] == "duct_stage"
-    assert movies.loc["u_turn", "shear_source"] == "duct_y"
+    assert movies.loc["c_buckle", "shear_source"] == "stage"
+    assert movies.loc["u_turn", "shear_source"] == "channel_y"
     # the order parameters separate the regimes as in the paper's Fig. 3
     complete = summary[summary["complete"].astype(str) == "True"].set_index("movie")
     assert complete.loc["tumble_long", "min_omega"] > 0.95 and complete.loc["c_buckle", "min_omega"] < 0.85
@@ -252,7 +253,7 @@ def test_changed_parameter_reprocesses_only_that_movie(finished, scheduler_addre
     assert record["result"]["image_stages"] == "reused"
     assert c["length_um"] == pytest.approx(old["length_um"], rel=1e-12)
     assert c["mubar"] == pytest.approx(old["mubar"] * 3.0 / old["shear_rate_s"], rel=1e-9)
-    assert c["shear_source"] == "given"
+    assert c["shear_source"] == "constant"
     # a process parameter of one movie changes its image stages: that movie alone is processed again
     text = _campaign_text(0.0, c_shear_override=3.0).replace(
         'path = "movies/u_turn.tif"\n', 'path = "movies/u_turn.tif"\nprocess = { blur_sigma_px = 1.1 }\n')
@@ -323,13 +324,38 @@ def _touch_movies(folder: Path, names) -> None:
         (folder / name).write_bytes(b"")
 
 
+def test_old_keys_are_aliases_with_a_deprecation_warning(tmp_path):
+    """``viscosity``, ``shear_rate``, ``sigma_shear_rate`` (before one vocabulary) still work, with a warning,
+    and give exactly the settings of the keys that are the records' field names."""
+    import warnings
+
+    _touch_movies(tmp_path / "m", ["a.tif"])
+    (tmp_path / "old.toml").write_text('[defaults]\nviscosity = 1e-3\nshear_rate = 2.0\nsigma_shear_rate = 0.2\n'
+                                       '[[movies]]\npath = "m/a.tif"\n')
+    (tmp_path / "new.toml").write_text('[defaults]\nviscosity_pa_s = 1e-3\nshear_rate_s = 2.0\n'
+                                       'sigma_shear_rate_s = 0.2\n[[movies]]\npath = "m/a.tif"\n')
+    with pytest.warns(DeprecationWarning) as caught:
+        old = load_campaign(tmp_path / "old.toml")
+    said = " ".join(str(w.message) for w in caught)
+    for key, new in (("viscosity", "viscosity_pa_s"), ("shear_rate", "shear_rate_s"),
+                     ("sigma_shear_rate", "sigma_shear_rate_s")):
+        assert f"'{key}' is deprecated: write '{new}'" in said
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # the new keys raise no warning
+        current = load_campaign(tmp_path / "new.toml")
+    assert old.movies == current.movies
+    (movie,) = current.movies
+    assert movie.physics.viscosity_pa_s == 1e-3 and movie.flow.shear_rate_s == 2.0
+    assert movie.flow.sigma_shear_rate_s == 0.2
+
+
 def test_layering_most_specific_setting_wins(tmp_path):
     _touch_movies(tmp_path / "m", ["a.tif", "b.tif", "c.tif"])
     (tmp_path / "chan.toml").write_text("[channel]\nwidth_um = 120\nflow_rate_nl_s = 5.0\ny_um = 30\n")
     (tmp_path / "c.toml").write_text("""
 [defaults]
 pixel_size = 0.2
-shear_rate = 2.0
+shear_rate_s = 2.0
 [process]
 blur_sigma_px = 1.5
 [[movies]]
@@ -343,14 +369,14 @@ flow_rate_nl_s = 6.0
 y_from_velocity = "upper"
 process = {max_gap_frames = 5}
 """)
-    campaign = load_campaign(tmp_path / "c.toml", options={"viscosity": 1e-3, "pixel_size": None})
+    campaign = load_campaign(tmp_path / "c.toml", options={"viscosity_pa_s": 1e-3, "pixel_size": None})
     by = dict(zip(campaign.names, campaign.movies))
-    assert by["a"].shear_source == "given" and by["a"].shear_rate == 2.0 and by["a"].pixel_size == 0.2
+    assert by["a"].shear_source == "constant" and by["a"].flow.shear_rate_s == 2.0 and by["a"].pixel_size == 0.2
     # the channel file sets a flow rate and a position: the default shear rate no longer applies
-    assert by["b"].shear_source == "duct_y" and by["b"].width_um == 120.0 and by["b"].y_um == 30.0
-    assert by["c"].shear_source == "duct_velocity" and by["c"].flow_rate_nl_s == 6.0 and by["c"].y_um is None
+    assert by["b"].shear_source == "channel_y" and by["b"].flow.width_um == 120.0 and by["b"].flow.y_um == 30.0
+    assert by["c"].shear_source == "velocity" and by["c"].flow.flow_rate_nl_s == 6.0 and by["c"].flow.y_um is None
     assert by["c"].process == {"blur_sigma_px": 1.5, "max_gap_frames": 5}
-    assert all(m.viscosity == 1e-3 for m in campaign.movies)  # command line over [defaults]
+    assert all(m.physics.viscosity_pa_s == 1e-3 for m in campaign.movies)  # command line over [defaults]
     assert campaign.default_out().resolve() == (tmp_path / "c_batch").resolve()
 
 
@@ -363,11 +389,11 @@ def test_example_campaign_file_of_the_docs(tmp_path):
     campaign = load_campaign(tmp_path / "campaign.toml")
     by = dict(zip(campaign.names, campaign.movies))
     assert set(by) == {"m01", "m02", "m07", "m08", "rod"}
-    assert by["m01"].shear_source == "duct_stage"
-    assert by["m01"].stage_csv == str((tmp_path / "stage" / "m01.csv").resolve())
-    assert by["m08"].flow_rate_nl_s == 7.5 and by["m08"].label == "day 2"
-    assert by["m07"].shear_source == "duct_velocity" and by["m07"].stage_csv is None
-    assert by["rod"].shear_source == "given" and by["rod"].process == {"blur_sigma_px": 1.0, "max_gap_frames": 3,
+    assert by["m01"].shear_source == "stage"
+    assert by["m01"].flow.stage_csv == str((tmp_path / "stage" / "m01.csv").resolve())
+    assert by["m08"].flow.flow_rate_nl_s == 7.5 and by["m08"].label == "day 2"
+    assert by["m07"].shear_source == "velocity" and by["m07"].flow.stage_csv is None
+    assert by["rod"].shear_source == "constant" and by["rod"].process == {"blur_sigma_px": 1.0, "max_gap_frames": 3,
                                                                       "threshold": "triangle"}
     assert campaign.execution == {"workers": 4, "retries": 1} and campaign.out == str(tmp_path / "campaign_results")
 
@@ -376,7 +402,7 @@ def test_csv_manifest_and_globs_with_a_channel_file(tmp_path):
     _touch_movies(tmp_path / "day1", ["m1.tif", "m2.tif"])
     _touch_movies(tmp_path / "day2", ["m1.tif"])
     (tmp_path / "manifest.csv").write_text(
-        "path,shear_rate,flow_rate_nl_s,y_um,lp_um,label,process.threshold\n"
+        "path,shear_rate_s,flow_rate_nl_s,y_um,lp_um,label,process.threshold\n"
         "day1/m1.tif,1.5,,,16,first,otsu\n"
         "day1/m2.tif,,6.0,25,,,\n"
         "day2/m1.tif,0.7,,,,,\n")
@@ -384,14 +410,14 @@ def test_csv_manifest_and_globs_with_a_channel_file(tmp_path):
     by = dict(zip(campaign.names, campaign.movies))
     # two movies share the stem m1: their folder makes the names unique
     assert set(by) == {"day1__m1", "m2", "day2__m1"}
-    assert by["day1__m1"].shear_rate == 1.5 and by["day1__m1"].lp_um == 16.0 and by["day1__m1"].label == "first"
+    assert by["day1__m1"].flow.shear_rate_s == 1.5 and by["day1__m1"].physics.lp_um == 16.0 and by["day1__m1"].label == "first"
     assert by["day1__m1"].process == {"threshold": "otsu"}
-    assert by["m2"].shear_source == "duct_y" and by["m2"].lp_um == 17.0
+    assert by["m2"].shear_source == "channel_y" and by["m2"].physics.lp_um == 17.0
     (tmp_path / "channel.toml").write_text("width_um = 150\nheight_um = 500\nz_um = 150\nflow_rate_nl_s = 5\n"
                                            "y_from_velocity = \"lower\"\n")
     globbed = load_campaign([str(tmp_path / "day1" / "*.tif")], channel_config=tmp_path / "channel.toml")
     assert globbed.names == ("m1", "m2")
-    assert all(m.shear_source == "duct_velocity" and m.flow_rate_nl_s == 5.0 for m in globbed.movies)
+    assert all(m.shear_source == "velocity" and m.flow.flow_rate_nl_s == 5.0 for m in globbed.movies)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -400,7 +426,7 @@ def test_csv_manifest_and_globs_with_a_channel_file(tmp_path):
     ('[[movies]]\npath = "m/a.tif"\npixel_size = -1\n', "pixel_size: must be a positive"),
     ('[[movies]]\npath = "m/a.tif"\ny_um = 3\ny_from_velocity = "lower"\n', "one way to place"),
     ('[[movies]]\npath = "m/a.tif"\nprocess = {thresh = 2}\n', "unknown process parameter 'thresh'"),
-    ('[defaults]\nshear_rate = 1\n', "no movies"),
+    ('[defaults]\nshear_rate_s = 1\n', "no movies"),
 ])
 def test_bad_campaign_files_give_one_line_errors(tmp_path, text, message):
     _touch_movies(tmp_path / "m", ["a.tif"])
@@ -488,7 +514,7 @@ def test_sweep_simulations_are_drawn_as_open_symbols(finished, tmp_path):
 
 
 def test_settings_record_units_and_shear_source():
-    s = MovieSettings(path="/x.tif", flow_rate_nl_s=5.0, stage_csv="/s.csv", stage_y_offset_um=3.0)
-    assert s.shear_source == "duct_stage"
+    s = MovieSettings(path="/x.tif", flow=Flow(flow_rate_nl_s=5.0, stage_csv="/s.csv", stage_y_offset_um=3.0))
+    assert s.shear_source == "stage"
     assert MovieSettings(path="/x.tif").shear_source == "none"
-    assert json.loads(json.dumps(s.as_dict()))["flow_rate_nl_s"] == 5.0
+    assert json.loads(json.dumps(s.as_dict()))["flow"]["flow_rate_nl_s"] == 5.0  # the Flow record, held whole

@@ -37,30 +37,11 @@ def add_arguments(parser) -> None:
                         help="a campaign file, a CSV manifest, or movie files and globs (quote globs)")
     add_calibration(parser)
     add_flow_physics(parser)
-    g = parser.add_argument_group("flow (shear rate of each movie; override the campaign's defaults)")
-    g.add_argument("--shear-rate", type=float, default=None, metavar="PER_S",
-                   help="local shear rate in 1/s, the same for every movie")
+    g = parser.add_argument_group("campaign flow (the options above override the campaign's defaults)")
     g.add_argument("--channel-config", type=Path, default=None, metavar="CHANNEL.toml",
                    help="channel geometry and flow: width_um, height_um, z_um, flow_rate_nl_s, and how filaments "
-                        "are placed (y_um, stage_csv + stage_y_offset_um, or y_from_velocity)")
-    g.add_argument("--flow-rate-nl-s", type=float, default=None, metavar="NL_S", help="flow rate in nL/s")
-    g.add_argument("--width-um", type=float, default=None, help="channel width along the gradient (um) [default: 150]")
-    g.add_argument("--height-um", type=float, default=None,
-                   help="channel height along the optical axis (um) [default: 500]")
-    g.add_argument("--z-um", type=float, default=None,
-                   help="height of the focal plane above the bottom wall (um) [default: 150]")
-    g.add_argument("--y-um", type=float, default=None, help="filament's distance from the side wall (um)")
-    g.add_argument("--stage-csv", default=None, metavar="FILE",
-                   help="stage record (time_s, stage_x_um, stage_y_um); '{stem}' stands for the movie's stem")
-    g.add_argument("--stage-y-offset-um", type=float, default=None, help="channel y of the stage origin (um)")
-    g.add_argument("--image-y-sign", type=int, choices=[1, -1], default=None,
-                   help="-1 when the stage's y axis points against the image's +y [default: 1]")
-    g.add_argument("--y-from-velocity", choices=["lower", "upper"], default=None,
-                   help="place each filament from its mean speed, on this side of the centre line")
-    g.add_argument("--sigma-length-um", type=float, default=None,
-                   help="1-sigma uncertainty of the length for mubar's error (um) [default: 0.5]")
-    g.add_argument("--sigma-shear-rate", type=float, default=None,
-                   help="1-sigma uncertainty of the shear rate for mubar's error (1/s) [default: 0.1]")
+                        "are placed (y_um, stage_csv + stage_y_offset_um, or y_from_velocity); in --stage-csv "
+                        "'{stem}' stands for the movie's stem")
     g.add_argument("--flow-direction", choices=["+x", "-x", "+y", "-y"], default=None,
                    help="direction of the flow in the image [default: +x]")
     g.add_argument("--gradient-sign", type=int, choices=[1, -1], default=None, help="[default: 1]")
@@ -82,13 +63,7 @@ def _options(args) -> dict:
         parse_frames(args.frames)
     return {
         "pixel_size": args.pixel_size, "frame_interval": args.frame_interval, "channel": args.channel,
-        "z": args.z, "frames": args.frames, "viscosity": args.viscosity, "lp_um": args.lp_um,
-        "diameter_nm": args.diameter_nm, "temperature_c": args.temperature_c, "shear_rate": args.shear_rate,
-        "flow_rate_nl_s": args.flow_rate_nl_s, "width_um": args.width_um, "height_um": args.height_um,
-        "z_um": args.z_um, "y_um": args.y_um, "stage_csv": args.stage_csv,
-        "stage_y_offset_um": args.stage_y_offset_um, "image_y_sign": args.image_y_sign,
-        "y_from_velocity": args.y_from_velocity, "sigma_length_um": args.sigma_length_um,
-        "sigma_shear_rate_s": args.sigma_shear_rate,
+        "z": args.z, "frames": args.frames, **flow_physics_given(args),
         "flow_direction": args.flow_direction, "gradient_sign": args.gradient_sign,
         "overlay": False if args.no_overlay else None,
     }
