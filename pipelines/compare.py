@@ -145,6 +145,9 @@ class MovieComparison:
         Output name -> file written.
     seconds : dict
         Wall time of each step.
+    report_notes : dict
+        What the report could not show and why (``movie_images``: the
+        movie could not be read for the strip's frames).
     """
 
     movie: Path
@@ -160,6 +163,7 @@ class MovieComparison:
     out: Path
     paths: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
+    report_notes: dict = field(default_factory=dict)
 
     @property
     def verdict(self) -> str:
@@ -415,6 +419,7 @@ def _movie_meta(mc: MovieComparison, movie_path: Path) -> dict:
         "out": str(mc.out),
         "outputs": {k: str(Path(v).name) for k, v in mc.paths.items()},
         "seconds": mc.seconds,
+        "report_notes": dict(mc.report_notes),
     }
 
 

@@ -447,8 +447,12 @@ def write_movie_report(mc, out_dir, stem: str, n_phases: int = 6, formats=("png"
         movie = read_movie(mc.movie, pixel_size=options.get("pixel_size"),
                            frame_interval=options.get("frame_interval"), channel=options.get("channel"),
                            z=options.get("z"))
-    except Exception:  # noqa: BLE001 - without the images the strip draws the shapes alone
+    except Exception as exc:  # noqa: BLE001 - without the images the strip draws the shapes alone
         movie = None
+        # ... and says why, in the report and in the comparison's meta.json (report_notes)
+        reason = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+        if getattr(mc, "report_notes", None) is not None:
+            mc.report_notes["movie_images"] = reason
     render_params = RenderParams(pixel_size_um=pixel, shape=(8, 8))
     photons = photons_per_um_for_snr(10.0, render_params)
 
@@ -487,6 +491,9 @@ def write_movie_report(mc, out_dir, stem: str, n_phases: int = 6, formats=("png"
     s.figure(paths["strip_png"], caption="Fig. 1 style: frames of the movie (top) with the reconstructed "
              "centreline beside the closest simulation (bottom) rendered with the same pixel size, a Gaussian "
              "PSF of 1.3 px and a peak SNR of 10, at the same strain from the aligned event.")
+    if movie is None:
+        s.text(f"The movie's frames are not shown (only the centrelines): it could not be read again "
+                    f"({reason}).")
 
     _common_sections(report, mc.comparison, out_dir, stem, paths, formats,
                      phase_points=_phase_points(mc), c=matched.c)

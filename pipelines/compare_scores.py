@@ -182,6 +182,8 @@ class _Series:
     lee: np.ndarray
     events: list
     clock_name: str
+    #: Why no event could be found (the turn finder refused the series), None when it ran.
+    events_error: str | None = None
 
     def values(self, name: str) -> np.ndarray:
         return {"omega": self.omega, "chi_rad": self.chi, "energy": self.energy, "lee": self.lee}[name]
@@ -256,10 +258,14 @@ class TableComparison:
         ``event_kind``, ``event_rule``, ``direction`` (-1 clockwise flip, +1
         counter-clockwise, 0 fold or none), ``reference_strain``, ``offset`` (strain
         subtracted), ``aligned`` (False: no event, aligned at its start),
-        ``energy_baseline``, ``n_samples``.
+        ``energy_baseline``, ``n_samples``, ``no_event_reason`` (why the turn
+        finder found no event, when it refused the series; else empty).
     reference_turns, member_turns : DataFrame
         Turns tables (``classify_turns``) of the reference and of every member
         (``member_turns`` has a ``source`` column).
+    turns_errors : dict
+        Series label -> why its turns could not be classified (an empty
+        turns table then means "not classified", not "no turns").
     params : AgreementParams
     clock : str
         ``strain`` or ``time_s``.
@@ -277,6 +283,7 @@ class TableComparison:
     member_turns: pd.DataFrame
     params: AgreementParams
     clock: str = "strain"
+    turns_errors: dict = field(default_factory=dict)
 
     def scores_table(self) -> pd.DataFrame:
         """The scores as a table (one row per observable)."""
@@ -303,6 +310,7 @@ class TableComparison:
             "alignment": tables.to_jsonable(self.alignment.to_dict(orient="records")),
             "regimes": {"reference": regime_counts(self.reference_turns),
                         "members": regime_counts(self.member_turns)},
+            "turns_errors": dict(self.turns_errors),
         }
 
 
@@ -394,7 +402,9 @@ def alignment_events(frames: pd.DataFrame, series: _Series, params: AgreementPar
     try:
         windows = find_turns(frames, params.turns,
                              filament=int(frames["filament"].iloc[0]) if "filament" in frames else 0)
-    except ActintrackError:
+    except ActintrackError as exc:
+        # No events, and the reason kept: the alignment table says why this series is aligned at its start.
+        series.events_error = str(exc)
         return []
     if windows.empty:
         return []
@@ -597,7 +607,7 @@ def _score_one(name: str, ref: np.ndarray, stack: np.ndarray, clock: np.ndarray,
 
 def compare_series(reference: _Series, members: list, params: AgreementParams | None = None,
                    reference_turns: pd.DataFrame | None = None,
-                   member_turns: pd.DataFrame | None = None) -> TableComparison:
+                   member_turns: pd.DataFrame | None = None, turns_errors: dict | None = None) -> TableComparison:
     """Align the members with the reference and score the agreement (module docstring)."""
     params = params or AgreementParams()
     if not members:
@@ -619,7 +629,8 @@ def compare_series(reference: _Series, members: list, params: AgreementParams | 
              "event_rule": ref_event.rule if ref_event else "start",
              "direction": ref_event.direction if ref_event else 0,
              "reference_strain": ref_strain, "offset": ref_strain, "aligned": ref_event is not None,
-             "energy_baseline": ref_baseline, "n_samples": int(reference.clock.size)}]
+             "energy_baseline": ref_baseline, "n_samples": int(reference.clock.size),
+             "no_event_reason": reference.events_error}]
     member_offsets, member_baselines = [], []
     for m in members:
         if ref_event is None:
@@ -643,7 +654,8 @@ def compare_series(reference: _Series, members: list, params: AgreementParams | 
         rows.append({"series": m.label, "role": "member", "event_kind": kind, "event_rule": rule,
                      "direction": event.direction if event is not None else 0,
                      "reference_strain": offset if aligned_flag else float("nan"), "offset": offset,
-                     "aligned": aligned_flag, "energy_baseline": baseline, "n_samples": int(m.clock.size)})
+                     "aligned": aligned_flag, "energy_baseline": baseline, "n_samples": int(m.clock.size),
+                     "no_event_reason": m.events_error})
     alignment = pd.DataFrame(rows)
 
     stacks = {}
@@ -690,6 +702,7 @@ def compare_series(reference: _Series, members: list, params: AgreementParams | 
         verdict=verdict, verdict_line=line, series=series, members=members_df, alignment=alignment,
         reference_turns=reference_turns if reference_turns is not None else pd.DataFrame(),
         member_turns=member_turns if member_turns is not None else pd.DataFrame(),
+        turns_errors=dict(turns_errors or {}),
         params=params, clock=reference.clock_name)
 
 
@@ -801,7 +814,7 @@ def _mirror(frames: pd.DataFrame, centerlines: pd.DataFrame | None):
 def compare_tables(a_frames, b_frames, *, a_centerlines=None, b_centerlines=None, a_label: str = "A",
                    b_labels=None, shear_rate_s: float | None = None, a_shear_rate_s: float | None = None,
                    b_shear_rate_s: float | None = None, filament: int = 0,
-                   params: AgreementParams | None = None) -> TableComparison:
+                   params: AgreementParams | None = None, a_turns: pd.DataFrame | None = None) -> TableComparison:
     """Compare a frames table with another one, or with an ensemble of them.
 
     Parameters
@@ -824,6 +837,9 @@ def compare_tables(a_frames, b_frames, *, a_centerlines=None, b_centerlines=None
     filament : int
         Track id compared (0: the filament of interest).
     params : AgreementParams, optional
+    a_turns : DataFrame, optional
+        The reference's turns when they are already known (the turns table
+        ``process`` wrote with ``params.turns``): not classified again.
 
     Returns
     -------
@@ -852,22 +868,25 @@ def compare_tables(a_frames, b_frames, *, a_centerlines=None, b_centerlines=None
         raise ActintrackError("compare: give one centrelines table per compared frames table")
     reference = series_from_frames(a, a_label, filament=filament, params=params)
     members = [series_from_frames(b, lab, filament=filament, params=params) for b, lab in zip(bs, b_labels)]
-    ref_turns = _turns(a, a_lines, params, filament)
+    errors = {}
+    ref_turns = a_turns if a_turns is not None else _turns(a, a_lines, params, filament, errors, a_label)
     pieces = []
     for b, lines, lab in zip(bs, b_lines, b_labels):
-        t = _turns(b, lines, params, filament)
+        t = _turns(b, lines, params, filament, errors, lab)
         if not t.empty:
             t.insert(0, "source", lab)
             pieces.append(t)
     member_turns = pd.concat(pieces, ignore_index=True) if pieces else pd.DataFrame()
     # With one compared table the members' spread is undefined: the floors alone set the scale.
-    return compare_series(reference, members, params, ref_turns, member_turns)
+    return compare_series(reference, members, params, ref_turns, member_turns, turns_errors=errors)
 
 
-def _turns(frames, centerlines, params: AgreementParams, filament: int) -> pd.DataFrame:
+def _turns(frames, centerlines, params: AgreementParams, filament: int, errors: dict, label: str) -> pd.DataFrame:
+    """The series' turns; when the classifier refuses it, an empty table and the reason in ``errors[label]``."""
     try:
         return classify_turns(frames, centerlines, params.turns, filament=filament)
-    except ActintrackError:
+    except ActintrackError as exc:
+        errors[label] = str(exc)
         return pd.DataFrame()
 
 

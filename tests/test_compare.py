@@ -356,3 +356,20 @@ def test_shear_rate_fills_strain_only_where_a_table_has_none():
     for s in cmp.scores.values():
         assert s.score == pytest.approx(0.0, abs=1e-9)
     assert cmp.clock == "strain"
+
+
+def test_a_series_the_turn_finder_refuses_keeps_the_reason_not_no_turns():
+    """The turn finder refuses a table with two ok rows of filament 0 in one frame: the comparison says so
+    (alignment's no_event_reason, turns_errors) instead of reporting a series without turns."""
+    import pandas as pd
+
+    frames, lines = _sim_tables(61, duration=4.0)
+    doubled = pd.concat([frames, frames.iloc[[5]]], ignore_index=True)  # frame 5 twice
+    comparison = compare_tables(doubled, frames, a_label="doubled", b_labels=["sim"])
+    reason = comparison.alignment.set_index("series").loc["doubled", "no_event_reason"]
+    assert "more than one ok row" in reason
+    assert "more than one ok row" in comparison.turns_errors["doubled"]
+    assert comparison.summary()["turns_errors"] == comparison.turns_errors
+    # The table that the finder accepts has no reason recorded.
+    assert pd.isna(comparison.alignment.set_index("series").loc["sim", "no_event_reason"])
+    assert "sim" not in comparison.turns_errors

@@ -162,3 +162,22 @@ def test_tables_report_without_centerlines_has_no_snapshot_strip(tmp_path):
     assert "no ensemble spread" in html
     with pytest.raises(ValueError, match="png"):
         write_tables_report(cmp, tmp_path, "truth", formats=("pdf",))
+
+
+def test_report_says_why_the_movie_frames_are_missing(sample_comparisons, tmp_path):
+    """When the movie cannot be read again, the strip shows the shapes alone and the report says why
+    (and so does the comparison's report_notes, which go into its meta.json)."""
+    import dataclasses
+
+    from pipelines.compare_report import write_movie_report
+
+    broken = tmp_path / "c_buckle.tif"
+    broken.write_bytes(b"not a tiff")
+    mc = dataclasses.replace(sample_comparisons["c_buckle"], movie=broken, report_notes={})
+    paths = write_movie_report(mc, tmp_path, "c_buckle", formats=("png",))
+    html = paths["report"].read_text(encoding="utf-8")
+    assert "could not be read again" in html
+    assert "c_buckle.tif" in mc.report_notes["movie_images"]
+    assert mc.report_notes["movie_images"].split(":")[0] in html
+    # the readable movie's report has no such note
+    assert "could not be read again" not in (sample_comparisons["c_buckle"].out / "report.html").read_text()
