@@ -306,7 +306,8 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
         # process gets the local rate at the filament as a constant (the channel's du/dy at y_um)
         result = process_movie(movie_path, out=out_dir, pixel_size=pixel_size, frame_interval=frame_interval,
                                channel=channel, frames=frames, quiet=quiet, physics=params.physics,
-                               flow=Flow(shear_rate_s=abs(rate), sigma_shear_rate_s=rate_err), **options)
+                               flow=Flow(shear_rate_s=abs(rate), sigma_shear_rate_s=rate_err),
+                               **{"turns": params.agreement.turns, **options})
         seconds["process"] = time.perf_counter() - t0
         if result.length_unit != "um":
             raise ActintrackError(f"{movie_path}: no pixel size in the file; give pixel_size (um per pixel)",
@@ -358,9 +359,13 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
 
         # 5. align and score
         t0 = time.perf_counter()
+        # The experiment's turns are those process classified (same thresholds, same strain), unless the
+        # frames were mirrored for a negative shear rate (then chi changed sign and they are classified again).
         comparison = compare_tables(exp_frames, [s["frames"] for s in sims], a_centerlines=exp_lines,
                                     b_centerlines=[s["centerlines"] for s in sims], a_label="experiment",
-                                    b_labels=[s["label"] for s in sims], params=params.agreement)
+                                    b_labels=[s["label"] for s in sims], params=params.agreement,
+                                    a_turns=result.turns if not mirrored and options.get("turns", params.agreement.turns)
+                                    == params.agreement.turns else None)
         seconds["compare"] = time.perf_counter() - t0
 
         mc = MovieComparison(movie=movie_path, matched=matched, comparison=comparison, experiment_frames=exp_frames,

@@ -10,7 +10,6 @@ which is exact). Rows not corrected must stay bit-identical.
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -31,19 +30,17 @@ OBSERVABLES = ["length_um", "end_to_end_um", "omega", "chi_rad", "energy", "ener
 
 
 @pytest.fixture(scope="module")
-def processed(tmp_path_factory):
-    """The tumbling rod, all 30 frames (one complete tumble), processed once for the module."""
-    out = tmp_path_factory.mktemp("rod")
-    process_movie(MOVIE, out=out, overlay=False, quiet=True)
-    return out
+def processed(processed_sample):
+    """The tumbling rod, all 30 frames (one complete tumble), processed once for the session (conftest)."""
+    return processed_sample("tumbling_rod")
 
 
 @pytest.fixture
 def folder(processed, tmp_path):
     """A private copy of the processed folder (tests rewrite its tables)."""
-    copy = tmp_path / "rod"
-    shutil.copytree(processed, copy)
-    return copy
+    from conftest import private_copy
+
+    return private_copy(processed, tmp_path, "rod")
 
 
 def _bent(points: np.ndarray) -> np.ndarray:

@@ -16,7 +16,6 @@ import tifffile
 from actintrack.errors import ActintrackError
 from actintrack.io import Calibration, movie_summary, read_movie
 
-REAL_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
 def movie_array(shape, dtype=np.uint16, seed=0):
@@ -571,10 +570,10 @@ REAL_FILES = [
 
 @pytest.mark.parametrize("name, frames, size, dtype, pixel_um, interval_s, unit", REAL_FILES,
                          ids=[row[0] for row in REAL_FILES])
-def test_real_files(name, frames, size, dtype, pixel_um, interval_s, unit):
-    path = REAL_DATA / name
+def test_real_files(real_data, name, frames, size, dtype, pixel_um, interval_s, unit):
+    path = real_data / name
     if not path.exists():
-        pytest.skip(f"real data not found at {REAL_DATA}")
+        pytest.skip(f"{name} not found in {real_data}")
     if pixel_um is None:
         with pytest.raises(ActintrackError) as excinfo:
             read_movie(path)

@@ -18,7 +18,6 @@ observables that actintrack.shape computes from the edited points.
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -49,17 +48,15 @@ PIXEL_UM = 0.103  # the sample movies' calibration (sample_data/README.md)
 
 
 @pytest.fixture(scope="module")
-def processed(tmp_path_factory):
-    out = tmp_path_factory.mktemp("cbuckle")
-    process_movie(MOVIE, out=out, overlay=False, quiet=True, frames=(0, N_FRAMES))
-    return out
+def processed(processed_sample):
+    return processed_sample("c_buckle", frames=(0, N_FRAMES))  # once per session (conftest)
 
 
 @pytest.fixture
 def folder(processed, tmp_path):
-    copy = tmp_path / "cbuckle"
-    shutil.copytree(processed, copy)
-    return copy
+    from conftest import private_copy
+
+    return private_copy(processed, tmp_path, "cbuckle")
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -42,7 +41,6 @@ from actintrack.persistence import (PersistenceParams, autocorrelation_times, en
                                     estimate_persistence, lp_from_end_to_end, noise_floor_variance,
                                     thermal_mode_variance)
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
 def within(result_or_fit, truth, n_se=3.5):
@@ -539,8 +537,8 @@ def test_simulator_trajectories_forty_seeds_slow(length, lp):
 
 
 # ------------------------------------------------------------------ real data
-def test_real_tirf_image_of_many_actin_filaments(tmp_path):
-    path = REAL / "actin_tirf_many_filaments.tif"
+def test_real_tirf_image_of_many_actin_filaments(real_data, tmp_path):
+    path = real_data / "actin_tirf_many_filaments.tif"
     if not path.exists():
         pytest.skip(f"{path} not found")
     from actintrack.process import process_movie

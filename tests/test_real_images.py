@@ -14,25 +14,20 @@ Skipped, with a message, when the folder is absent.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from actintrack.process import process_movie
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
-FILES = sorted(REAL.glob("*.tif")) if REAL.is_dir() else []
 SHAPE_COLUMNS = ["length_um", "end_to_end_um", "omega", "chi_rad", "energy"]
-
-pytestmark = pytest.mark.skipif(not FILES, reason=f"real images not found in {REAL}")
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
+def results(real_data, tmp_path_factory):  # real_data (conftest): skips where the images are absent
     out = tmp_path_factory.mktemp("real")
     done = {}
-    for path in FILES:
+    for path in sorted(real_data.glob("*.tif")):
         # Two files carry no pixel size: lengths in px for those (pixel_units
         # has no effect where the file is calibrated). Overlays are written
         # for one movie only, to keep the suite quick.
@@ -43,12 +38,12 @@ def results(tmp_path_factory):
 
 def get(results, stem):
     if stem not in results:
-        pytest.skip(f"{stem}.tif not in {REAL}")
+        pytest.skip(f"{stem}.tif not among the real images")
     return results[stem]
 
 
-def test_every_file_processes_and_rows_not_ok_have_no_shape(results):
-    assert set(results) == {p.stem for p in FILES}
+def test_every_file_processes_and_rows_not_ok_have_no_shape(results, real_data):
+    assert set(results) == {p.stem for p in real_data.glob("*.tif")}
     for stem, result in results.items():
         frames = result.frames
         unit = result.length_unit

@@ -27,7 +27,6 @@ roifile = pytest.importorskip("roifile")
 from actintrack import corrections as corr  # noqa: E402
 from actintrack import shape  # noqa: E402
 from actintrack.errors import ActintrackError  # noqa: E402
-from actintrack.process import process_movie  # noqa: E402
 from actintrack.roi import export_rois, import_rois, roi_name  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,17 +35,15 @@ N_FRAMES = 8
 
 
 @pytest.fixture(scope="module")
-def processed(tmp_path_factory):
-    out = tmp_path_factory.mktemp("uturn")
-    process_movie(MOVIE, out=out, overlay=False, quiet=True, frames=(0, N_FRAMES))
-    return out
+def processed(processed_sample):
+    return processed_sample("u_turn", frames=(0, N_FRAMES))  # once per session (conftest)
 
 
 @pytest.fixture
 def folder(processed, tmp_path):
-    copy = tmp_path / "uturn"
-    shutil.copytree(processed, copy)
-    return copy
+    from conftest import private_copy
+
+    return private_copy(processed, tmp_path, "uturn")
 
 
 def _ridge_contrast(frame: np.ndarray, xy_imagej: np.ndarray) -> float:
