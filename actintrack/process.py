@@ -686,17 +686,16 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
     A rendered 5 um rod, three frames half a second apart, in a constant shear rate:
 
     >>> import pathlib, tempfile
-    >>> from actintrack import synthetic
     >>> from actintrack.render import RenderParams, image_center_um, render_movie
-    >>> tmp = tempfile.TemporaryDirectory()
-    >>> render = RenderParams(shape=(96, 96), seed=1)
-    >>> rod = synthetic.straight_rod(5.0, 0.3, center_um=image_center_um(render))
-    >>> movie = pathlib.Path(tmp.name) / "rod.tif"
-    >>> _ = render_movie([rod] * 3, render, movie, frame_interval_s=0.5)
-    >>> result = process_movie(movie, quiet=True, overlay=False, flow=Flow(shear_rate_s=2.0))
+    >>> from actintrack.synthetic import straight_rod
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     render = RenderParams(shape=(96, 96), seed=1)
+    ...     movie = pathlib.Path(tmp) / "rod.tif"
+    ...     _ = render_movie([straight_rod(5.0, 0.3, center_um=image_center_um(render))] * 3, render, movie,
+    ...                      frame_interval_s=0.5)
+    ...     result = process_movie(movie, quiet=True, overlay=False, flow=Flow(shear_rate_s=2.0))
     >>> result.frames["strain"].tolist(), sorted(result.paths)
     ([0.0, 1.0, 2.0], ['centerlines', 'frames', 'meta', 'turns'])
-    >>> tmp.cleanup()
     """
     from .io import movie_summary
 

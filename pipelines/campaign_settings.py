@@ -248,17 +248,9 @@ def _as_frames(where, key, value):
 
 
 def _as_select(where, key, value):
-    if value is None:
-        return None
-    if isinstance(value, str):
-        value = value.replace(";", ",").split(",")
-    try:
-        x, y = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ActintrackError(f"{_where(where, key)}: expected two numbers X,Y, got {value!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ActintrackError(f"{_where(where, key)}: expected two finite numbers, got {value!r}")
-    return (x, y)
+    from actintrack.parsing import parse_xy
+
+    return parse_xy(value, parameter=_where(where, key))
 
 
 def _process_fields() -> set:

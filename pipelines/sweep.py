@@ -56,6 +56,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from actintrack.errors import ActintrackError
+from actintrack.flow import Physics
 
 from .execution import (RunReport, Task, TaskContext, read_error, read_result, run_tasks, safe_name, task_key,
                         task_seed, to_jsonable)
@@ -135,8 +136,10 @@ class SweepConfig:
         Slenderness ``c = -ln(eps^2 e)``; default: from ``length_um`` and ``diameter_nm``.
     length_um : float
         Contour length L in um: sets ``c`` (unless given) and the scale of the output positions.
-    diameter_nm : float
-        Filament diameter d in nm (for ``c``).
+    physics : Physics
+        The filament's physics (:class:`actintrack.flow.Physics`): its
+        ``diameter_nm`` sets ``c`` (a file's or option's ``diameter_nm`` is
+        that field). The runs are dimensionless: lp enters only as ``lp/L``.
     mobility : {'nonlocal', 'local'}
         Slender-body mobility of the simulator.
     output_every : float
@@ -161,7 +164,7 @@ class SweepConfig:
     n_points: int = 64
     c: float | None = None
     length_um: float = 10.0
-    diameter_nm: float = 8.0
+    physics: Physics = dataclasses.field(default_factory=Physics)
     mobility: str = "nonlocal"
     output_every: float = 0.25
     dt: float | None = None
@@ -189,8 +192,10 @@ class SweepConfig:
         if self.c is not None:
             set_("c", _finite("c", self.c))
         set_("length_um", _finite("length_um", self.length_um))
-        set_("diameter_nm", _finite("diameter_nm", self.diameter_nm))
-        if self.c is None and not self.diameter_nm * 1e-3 < self.length_um * math.exp(-0.5):
+        if not isinstance(self.physics, Physics):
+            raise TypeError(f"physics must be a Physics, not {type(self.physics).__name__}")
+        _finite("diameter_nm", self.physics.diameter_nm)
+        if self.c is None and not self.physics.diameter_nm * 1e-3 < self.length_um * math.exp(-0.5):
             raise ActintrackError("diameter_nm: too large for the length (slender-body theory needs d << L)")
         if self.mobility not in _MOBILITIES:
             raise ActintrackError(f"mobility: choose one of {', '.join(_MOBILITIES)}, got {self.mobility!r}")
@@ -210,7 +215,7 @@ class SweepConfig:
         """The ``c`` used: given, or ``-ln((d/L)^2 e)``."""
         if self.c is not None:
             return self.c
-        eps = self.diameter_nm * 1e-3 / self.length_um
+        eps = self.physics.diameter_nm * 1e-3 / self.length_um
         return -math.log(eps * eps * math.e)
 
     @property
@@ -333,6 +338,8 @@ def load_sweep_config(path=None, overrides: Mapping | None = None) -> tuple[Swee
     for axis in ("mubar_over_c", "lp_over_l"):
         if axis in values:
             values[axis] = parse_values(values[axis], axis.replace("mubar", "mu_bar"))
+    if "diameter_nm" in values:  # a field of the Physics record, under its own name
+        values["physics"] = Physics(diameter_nm=values.pop("diameter_nm"))
     known = {f.name for f in dataclasses.fields(SweepConfig)}
     unknown = set(values) - known
     if unknown:

@@ -29,8 +29,11 @@ def _default(record, name: str):
     return {f.name: f.default for f in dataclasses.fields(record)}[name]
 
 
-def add_flow_physics(parser: argparse.ArgumentParser) -> None:
+def add_flow_physics(parser: argparse.ArgumentParser, *, flow: bool = True, physics=None) -> None:
     """The flow and physics options, once for every subcommand: the fields of ``Flow`` and ``Physics``.
+
+    ``flow=False`` leaves out the shear-rate options; ``physics`` (field names)
+    keeps only those physics options (a simulation sweep needs the diameter only).
 
     Every option defaults to None ("not given"), so that a campaign's own
     settings are not overridden; :func:`flow_physics_given` collects what was
@@ -39,7 +42,7 @@ def add_flow_physics(parser: argparse.ArgumentParser) -> None:
     """
     from ..flow import Flow, Physics
 
-    g = parser.add_argument_group("physical parameters (actintrack.flow.Physics)")
+    g = _Subset(parser.add_argument_group("physical parameters (actintrack.flow.Physics)"), physics)
     g.add_argument("--viscosity", dest="viscosity_pa_s", type=float, default=None, metavar="PA_S",
                    help=f"solvent viscosity in Pa s [default: {_default(Physics, 'viscosity_pa_s'):g}]")
     g.add_argument("--lp-um", dest="lp_um", type=float, default=None,
@@ -50,6 +53,8 @@ def add_flow_physics(parser: argparse.ArgumentParser) -> None:
                    help=f"temperature in degrees Celsius [default: {_default(Physics, 'temperature_c'):g}]")
     g.add_argument("--sigma-length-um", dest="sigma_length_um", type=float, default=None, metavar="UM",
                    help=f"uncertainty of L for mubar_err [default: {_default(Physics, 'sigma_length_um'):g}]")
+    if not flow:
+        return
     g = parser.add_argument_group(
         "local shear rate (actintrack.flow.Flow): --shear-rate, or the channel flow",
         "The duct flow of the channel (see `actintrack shear`) at the filament's distance from the side "
@@ -81,6 +86,17 @@ def add_flow_physics(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--sigma-shear-rate", dest="sigma_shear_rate_s", type=float, default=None, metavar="PER_S",
                    help=f"uncertainty of the shear rate for strain_err and mubar_err "
                         f"[default: {_default(Flow, 'sigma_shear_rate_s'):g}]")
+
+
+class _Subset:
+    """An argument group that adds only the options whose ``dest`` is in ``keep`` (None: all)."""
+
+    def __init__(self, group, keep):
+        self.group, self.keep = group, None if keep is None else set(keep)
+
+    def add_argument(self, *flags, **kwargs):
+        if self.keep is None or kwargs.get("dest") in self.keep:
+            self.group.add_argument(*flags, **kwargs)
 
 
 def flow_physics_given(args: argparse.Namespace) -> dict:

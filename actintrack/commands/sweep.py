@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ActintrackError
-from ._options import add_execution, add_output, merge_execution
+from ._options import add_execution, add_flow_physics, add_output, merge_execution
 
 NAME = "sweep"
 HELP = "phase-diagram sweep: simulations over mubar/c, lp/L and seeds, in parallel on Dask, resumable"
@@ -47,7 +47,6 @@ def add_arguments(parser) -> None:
                    help="slenderness c = -ln(eps^2 e) [default: from --length-um and --diameter-nm]")
     g.add_argument("--length-um", type=float, default=None,
                    help=f"filament length in um (sets c and the output scale) [default: {d.length_um:g}]")
-    g.add_argument("--diameter-nm", type=float, default=None, help=f"filament diameter in nm [default: {d.diameter_nm:g}]")
     g.add_argument("--mobility", choices=["nonlocal", "local"], default=None,
                    help=f"slender-body mobility [default: {d.mobility}]")
     g.add_argument("--output-every", type=float, default=None, metavar="STRAIN",
@@ -57,6 +56,7 @@ def add_arguments(parser) -> None:
                    help=f"initial orientation from the flow, degrees [default: {d.initial_angle_deg:g}]")
     g.add_argument("--centerlines", action="store_true", default=None,
                    help="also store every run's centrelines table")
+    add_flow_physics(parser, flow=False, physics=("diameter_nm",))  # c from the diameter (--diameter-nm)
     add_output(parser, parquet=True)
     add_execution(parser, items="runs")
     g.add_argument("--no-figures", action="store_true", help="write the tables but no figures")
