@@ -4,54 +4,12 @@ The experiments of Liu et al. (PNAS 2018) use a vertical Hele-Shaw cell: a
 rectangular duct of width ``W`` (along y, 150 um), height ``H`` (along z,
 500 um), flow along x at a flow rate ``Q`` (5-7.5 nL/s), observed in the
 plane ``z = 150 um`` above the bottom wall.  A filament feels the local
-shear rate ``du/dy`` at its centre of mass; this module gives
-
-- the velocity ``u(y, z)`` of steady pressure-driven (Poiseuille) flow in the
-  rectangular duct, from its Fourier series, with the pressure gradient fixed
-  by the flow rate (:func:`duct_velocity`, :func:`duct_shear_rate`),
-- the inverse ``y(u)`` at a given height (:func:`y_from_velocity`),
-- the filament's position across the channel from the stage record
-  (:func:`read_stage_csv`, :func:`channel_y_from_stage`) or from its speed
-  (:func:`y_from_com_velocity`), and the local shear rate along a track
-  (:func:`shear_rate_along_track`),
-- the bending rigidity, slenderness ``c`` and elasto-viscous number
-  ``mubar`` with first-order uncertainties (:func:`bending_rigidity`,
-  :func:`slenderness_c`, :func:`elasto_viscous_number`), and the columns they
-  add to a frames table (:func:`add_flow_columns`).
-
-Coordinates
------------
-``y`` is measured from one side wall (``0 <= y <= W``) and ``z`` from the
-bottom wall (``0 <= z <= H``), both in um.  The velocity is in um/s and the
-shear rate ``du/dy`` in 1/s; it is positive for ``y < W/2`` and negative
-beyond the centre line, where the profile is mirrored.
-
-Duct solution
--------------
-With ``G = -dp/dx`` and viscosity ``mu``, subtracting the plane-Poiseuille
-profile between the side walls leaves a correction that decays away from the
-top and bottom walls (e.g. White, *Viscous Fluid Flow*, sec. 3-3.3, written
-here in wall coordinates; the sums run over odd ``n`` only)::
-
-    u(y, z) = G/(2 mu) y (W - y)
-              - 4 G W^2/(mu pi^3) sum_n n^-3 sin(n pi y/W) rho_n(z)
-    rho_n(z) = cosh(n pi (z - H/2)/W) / cosh(n pi H/(2 W))
-    Q = G W^3 H/(12 mu) [1 - 192 W/(pi^5 H) sum_n tanh(n pi H/(2 W)) / n^5]
-
-so ``u`` depends on ``Q`` and the geometry only (the viscosity cancels).
-``du/dy`` is the term-by-term derivative of the same series.
-
-Convergence criterion: ``rho_n(z) <= 2 q^n`` with ``q = exp(-pi d/W)`` and
-``d = min(z, H - z)``, so after the last odd term ``N`` the remainder of the
-velocity series is bounded by ``8 G W^2/(mu pi^3) q^(N+2) min[1/(4 N^2),
-1/((N+2)^3 (1 - q^2))]`` (and similarly with ``n^-2`` for ``du/dy``).  The
-number of terms is the smallest ``N`` for which that bound is below
-``1e-6`` (``DUCT_RTOL``) times the velocity scale ``G W^2/(8 mu)`` (the
-plane-Poiseuille centre-line speed, close to the duct's maximum) or, for the
-shear rate, times ``G W/(2 mu)`` (the plane-Poiseuille wall shear rate).
-Away from the walls that is a relative error below 1e-6 of the local value;
-at ``z = 150 um`` in the paper's channel it takes two terms (n = 1, 3).  The flow-rate
-series is summed to 1e-14 relative.
+shear rate ``du/dy`` at its centre of mass; this module gives the duct flow
+(:class:`ChannelGeometry`, :func:`duct_shear_rate`, :func:`y_from_velocity`),
+the position of a filament from a stage record, and mubar, c and mubar/c with
+their errors (:func:`elasto_viscous_number`, :func:`add_flow_columns`). Which
+of these a run uses is its :class:`actintrack.flow.Flow`. The duct solution
+and its accuracy: docs/flow.md.
 """
 
 from __future__ import annotations

@@ -2,67 +2,13 @@
 
 Two independent pieces, both in the dimensionless variables of the
 simulator (length in ``L``, time in ``tau = 8 pi mu L^4 / B``, flow in
-``shear_rate * L``), with ``c = -ln(eps^2 e) > 0``:
-
-1. **Linear stability of a straight filament held along the compressional
-   axis** (the setting of Becker & Shelley, PRL 2001), with local
-   slender-body drag: normal mobility ``c + 2``, tangential ``2 c``.  The
-   C (even) and S (odd) buckling modes become unstable above
-   ``mubar/c = 306.4`` and ``1548.8`` when ``c -> infinity``
-   (:func:`buckling_thresholds`).
-2. **The J-shape model** of the paper's SI (a straight arm at tilt ``phi``
-   and a semicircle of radius ``R``), re-derived with the printed typos
-   fixed; it has solutions only above ``mubar_c2/c``
-   (:func:`uturn_threshold`, :func:`jshape_solution`).  The derivation is
-   in ``docs/jshape_derivation.md`` and, executable, in
-   :func:`derive_jshape_model` (sympy, imported only when called).
-
-Linear stability
-----------------
-Take the filament along the compressional axis of the linear flow
-``U0 = mubar E r`` with ``t.E.t = -1/2`` and ``n.E.n = +1/2`` (shear's
-strain-rate part; its rotation only rotates the filament rigidly), and
-``s in [-1/2, 1/2]``.  The base tension from ``d(r_t.t)/ds = 0`` with
-``sigma(+-1/2) = 0`` is ``sigma0 = -(mubar/(8c)) (1/4 - s^2)`` (compressive).
-Linearising ``r_t = mubar U0 - [(c+2) I + (c-2) r_s r_s] f`` with
-``f = r_ssss - (sigma r_s)_s`` for a normal displacement ``h(s, t)``::
-
-    h_t = (c + 2) [ -h_ssss + (sigma0 h_s)_s ] + (c - 2) sigma0_s h_s + (mubar/2) h
-
-The ``(c - 2)`` term comes from the tangential part of the mobility acting on
-the base tension force along the tilted tangent; ``mubar h/2`` is the normal
-flow at the displaced point.  With ``eta = mubar/c``, dividing by ``c + 2``::
-
-    h_t/(c+2) = -h_ssss + eta [ -(1/8) ((1/4 - s^2) h_s)_s + a s h_s / 4 + b h / 2 ]
-    a = (c - 2)/(c + 2),  b = c/(c + 2)      (a = b = 1: the large-c limit)
-
-with free ends ``h_ss = h_sss = 0`` at ``s = +-1/2``.  Translation ``h = 1``
-and rotation ``h = s`` are exact eigenfunctions (rigid motions, excluded);
-a buckling threshold is a value of ``eta`` where a shape mode's growth rate
-crosses zero, i.e. ``(A0 + eta A1) h = 0``: a generalised eigenproblem for
-``eta`` itself, solved at once for all modes on a Chebyshev collocation grid
-(33 points; boundary conditions replace the end rows).  The operator keeps
-parity: the smallest positive even eigenvalue is the C mode, the smallest odd
-one the S mode.  Results: 306.405 and 1548.777 (large c); 350.87, 336.51,
-329.16 (C) and 1642.31 (S, c = 15), the values of the project notes.
-
-J-shape model
--------------
-See ``docs/jshape_derivation.md``.  In units ``L = 1``, velocities in
-``shear_rate L``, forces per length in ``c_par shear_rate L``, the model has
-one parameter, ``eps = B/(c_par shear_rate L^4) = 4 ln(2L/d)/mubar`` with the
-paper's ``c_par = 2 pi mu / ln(2L/d)`` and ``c_perp = 2 c_par``.  The two
-conditions on ``(R, phi)`` are
-
-- ``T1`` from velocity continuity at O equals ``T1`` from tension continuity
-  (cons1 = cons2);
-- the energy balance ``B T1/(2 R^2) = int r_t . f^e ds``, whose right-hand
-  side is exactly ``(B/R^2)(T1 - T(pi))``, so it reads ``T(pi) = T1/2``.
-
-The paper's force-balance sign (``c . v_rel = +f^e`` with
-``f^e = B r_ssss - (sigma r_s)_s``) is kept; it is the mirror image
-(y -> -y) of the physical balance, i.e. the same solutions for the J whose
-straight arm lies in the compressional quadrant (see the derivation note).
+``shear_rate * L``), with ``c = -ln(eps^2 e) > 0``: the linear stability of a
+straight filament at the compressional axis (:func:`buckling_thresholds`,
+:func:`c_mode_threshold`, :func:`s_mode_threshold`) and the J-shape model of
+the U-turn (:func:`jshape_solution`, :func:`uturn_threshold_mubar_over_c`).
+It lives in the library (both ``actintrack`` and the simulator use it;
+``simulation.theory`` re-exports it). Derivations: docs/theory.md and
+docs/jshape_derivation.md.
 """
 
 from __future__ import annotations

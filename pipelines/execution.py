@@ -8,54 +8,7 @@ is a function ``func(context) -> dict`` that receives a :class:`TaskContext`
 (the task, an empty working folder to write files into, a seed, the attempt
 number) and returns a small JSON-able summary.
 
-Where the work runs
--------------------
-- ``workers=N`` (default: the number of CPU cores): a local Dask cluster,
-  ``distributed.LocalCluster`` with ``N`` worker processes of one thread each
-  (simulations are CPU-bound Python/numba code, so processes, not threads).
-- ``scheduler="tcp://host:port"``: a Dask scheduler that is already running
-  (``dask scheduler`` plus ``dask worker`` on other machines, a Dask Gateway,
-  a cluster started by hand); the workers must see ``out_dir`` (a shared file
-  system) and have actintrack installed.
-- ``cluster="slurm"`` or ``"pbs"``: a dask-jobqueue cluster that submits
-  worker jobs to the batch system, with its options from a TOML or YAML file
-  (``cluster_config``; see :func:`load_cluster_config`) or from Dask's own
-  ``jobqueue`` configuration. dask-jobqueue is an optional extra:
-  ``pip install 'actintrack[cluster]'``.
-- ``workers=0``: in this process, one task after the other, without Dask
-  (debugging, profiling, and the baseline of the benchmark).
-
-Results that are never lost
----------------------------
-Each task writes into a private folder ``out_dir/.staging/<name>.<random>``;
-when the function returns, ``result.json`` (name, key, params, seed, the
-function's summary, timings, attempts) is written last and the whole folder
-is renamed into ``out_dir/<results_dir>/<name>`` with one ``os.replace``. A
-result folder therefore either exists complete or not at all, whatever kills
-the run (an exception, Ctrl-C, SIGKILL, a node that disappears); with
-``durable=True`` (the default) every file is flushed to disk (fsync) before
-the rename, so that holds after a crash of the machine too. A re-run
-skips every task whose ``result.json`` exists with status ``ok`` and the same
-key, so a changed parameter (or a changed movie, when its checksum is part of
-the params) is recomputed and everything else is not.
-
-A task whose function raises is retried ``retries`` times on its worker; one
-that still fails is recorded in ``out_dir/errors/<name>.json`` (error type,
-message, traceback, attempts) and the other tasks go on. Errors of bad input
-(:class:`~actintrack.errors.ActintrackError`, for example a corrupt movie or an
-impossible parameter) are deterministic and are not retried. A worker process
-that dies (segfault, out of memory) is handled by Dask, which reruns the task
-elsewhere up to ``distributed.scheduler.allowed-failures`` times before the
-task is recorded as failed. Failed tasks are run again on the next run; an
-error record is removed once its task succeeds.
-
-Seeds
------
-:func:`task_seed_sequence` derives a ``numpy.random.SeedSequence`` child from a
-base seed and the task's identity (an integer index, or a string hashed into
-the spawn key), so the random numbers of a task depend on what the task is,
-never on which worker runs it or in which order. With an integer index ``i``
-the child is exactly ``SeedSequence(base).spawn(n)[i]``.
+Where tasks run, retries, resuming and the on-disk layout: docs/execution.md.
 """
 
 from __future__ import annotations

@@ -4,45 +4,9 @@ A sweep is a grid of points ``(mubar/c, lp/L)`` with ``seeds`` replicates each
 (:class:`SweepConfig`, from a TOML file or from options). Every replicate is a
 task of :mod:`pipelines.execution`: it runs :func:`simulation.simulate`,
 classifies the turns with :func:`actintrack.turns.classify_turns` and stores
-into ``<out>/tasks/<name>/``
-
-- ``<name>_frames.csv`` (the frames table, time as strain),
-- ``<name>_turns.csv`` (one row per turn: regime and order parameters),
-- ``<name>_centerlines.csv`` only with ``keep_centerlines`` (they are ~60x larger),
-- ``<name>_meta.json`` (the simulation's parameters, as ``actintrack simulate`` writes them),
-- ``result.json`` (the task's record: parameters, seed, timings, a summary).
-
-Each replicate's seed is the ``SeedSequence`` child of the sweep's ``seed`` and
-the replicate's identity (``mbc=<mubar/c>|lpL=<lp/L>|r=<replicate>``), so adding
-points to a sweep never changes the runs already there, and a re-run with the
-same configuration skips every finished run. Then the sweep writes
-
-- ``sweep_runs.csv``: the tidy table of every run and turn (parameters, seed,
-  run status, regime and order parameters of each turn; a run without a
-  complete turn, or a failed one, has one row with an empty turn);
-- ``sweep_points.csv``: per point, the number of turns of each regime and the
-  dominant one;
-- ``sweep_uturn_fraction.csv`` and ``sweep_uturn_fraction.png``: the fraction of
-  U turns among the buckled turns (C or U) against mubar/c, with its 95 %
-  Wilson interval and the J-shape threshold (SI Fig. S6);
-- ``sweep_phase_chart.png`` (Fig. 4: a pie of regime shares and the number of
-  turns per grid point, the local-drag thresholds at the sweep's c and the
-  non-local simulator's linearised C threshold) and ``sweep_order_parameters.png``
-  (Fig. 3: per point and regime the median and IQR of max E, min omega and
-  delta chi, with the thermal level at the optical resolution) from
-  :mod:`actintrack.plots`; ``sweep_thermal.csv``: that thermal level per lp/L;
-
-E and omega of the runs are on the experiment's scale: the frames tables are
-those of the centreline low-passed to the optical resolution of the image
-stage (:mod:`actintrack.resolution`; raw values in ``energy_raw``,
-``omega_raw``), so sweep, campaign and compare share one scale.
-- ``sweep_meta.json``: the configuration, the thresholds of the theory, the run report.
-
-Parameters of a point: ``mubar = (mubar/c) * c``, where ``c`` is given
-(``c``) or follows from the filament's length and diameter
-(``c = -ln((d/L)^2 e)``, default L = 10 um, d = 8 nm, so c = 13.26);
-``lp/L`` sets the noise. Simulations start from a thermal equilibrium shape
-(``initial_equilibrium``) along the flow.
+its tables into ``<out>/tasks/<name>/``; :func:`write_sweep_outputs` collects
+them into the sweep's tables and the phase chart. The outputs and the
+U-turn fraction's interval: docs/sweeps.md.
 """
 
 from __future__ import annotations
