@@ -490,6 +490,23 @@ def run_batch(campaign: Campaign, out_dir=None, *, workers: int | None = None, s
         Write the figures and the HTML report (the tables are always written).
     task_function : callable, optional
         Replaces :func:`process_campaign_movie` (tests, other pipelines).
+
+    Examples
+    --------
+    A rendered rod tumbling once, in a constant shear rate, in this process:
+
+    >>> import pathlib, tempfile
+    >>> from actintrack.render import RenderParams, image_center_um, render_movie
+    >>> from actintrack.synthetic import tumbling_rod_sequence
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     render = RenderParams(shape=(96, 96), seed=1)
+    ...     rod = tumbling_rod_sequence(6.0, n_frames=12, center_um=image_center_um(render))
+    ...     movie = pathlib.Path(tmp) / "rod.tif"
+    ...     _ = render_movie(rod, render, movie, frame_interval_s=0.1)
+    ...     campaign = load_campaign([movie], options={"shear_rate_s": float(rod.shear_rate_s), "overlay": False})
+    ...     result = run_batch(campaign, pathlib.Path(tmp) / "campaign", workers=0, progress=False, report=False)
+    >>> result.movies[["movie", "shear_source", "n_complete_turns"]].to_dict("records")
+    [{'movie': 'rod', 'shear_source': 'constant', 'n_complete_turns': 1}]
     """
     from .execution import _check_options
 

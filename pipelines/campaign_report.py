@@ -67,6 +67,12 @@ def fit_power_law(x, y, x_name: str = "x") -> PowerLawFit:
     With ``n`` points the standard error of ``beta`` is ``s / sqrt(Sxx)``, ``s^2``
     the residual variance with ``n - 2`` degrees of freedom (NaN for ``n < 3``);
     ``n < 2`` (or all x equal) gives NaN everywhere.
+
+    Examples
+    --------
+    >>> fit = fit_power_law([1.0, 2.0, 4.0, 8.0], [3.0, 6.0, 12.0, 24.0], "shear_rate_s")
+    >>> round(fit.exponent, 6), round(fit.prefactor, 6)
+    (1.0, 3.0)
     """
     import numpy as np
     from scipy import stats

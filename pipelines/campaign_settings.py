@@ -526,6 +526,20 @@ def load_campaign(inputs, *, options: Mapping | None = None, channel_config=None
     base_dir : path, optional
         Folder that relative movie paths given as ``inputs`` refer to.
 
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     folder = pathlib.Path(tmp)
+    ...     (folder / "a.tif").write_bytes(b"")
+    ...     _ = (folder / "c.toml").write_text('[defaults]\\nshear_rate_s = 2.0\\n[[movies]]\\npath = "a.tif"\\n'
+    ...                                        'lp_um = 16.0\\n')
+    ...     campaign = load_campaign(folder / "c.toml")
+    0
+    >>> movie, = campaign.movies
+    >>> movie.flow.shear_rate_s, movie.physics.lp_um, movie.shear_source
+    (2.0, 16.0, 'constant')
+
     Raises
     ------
     ActintrackError

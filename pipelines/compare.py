@@ -250,6 +250,24 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
     Returns
     -------
     MovieComparison
+
+    Examples
+    --------
+    A rendered rod tumbling once, against one short simulation (no report):
+
+    >>> import pathlib, tempfile
+    >>> from actintrack.render import RenderParams, image_center_um, render_movie
+    >>> from actintrack.synthetic import tumbling_rod_sequence
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     render = RenderParams(shape=(96, 96), seed=1)
+    ...     rod = tumbling_rod_sequence(6.0, n_frames=12, center_um=image_center_um(render))
+    ...     movie = pathlib.Path(tmp) / "rod.tif"
+    ...     _ = render_movie(rod, render, movie, frame_interval_s=0.1)
+    ...     mc = compare_movie(movie, flow=Flow(shear_rate_s=float(rod.shear_rate_s)), seeds=1, n=16,
+    ...                        mobility="local", sim_strain=4.0, quiet=True, report=False,
+    ...                        process_options={"overlay": False})
+    >>> round(mc.matched.length_um, 1), mc.comparison.alignment["event_kind"].iloc[0]
+    (6.0, 'flip')
     """
     from actintrack.process import process_movie
     from simulation import SimulationParams, simulate

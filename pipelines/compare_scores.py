@@ -841,6 +841,18 @@ def compare_tables(a_frames, b_frames, *, a_centerlines=None, b_centerlines=None
         The reference's turns when they are already known (the turns table
         ``process`` wrote with ``params.turns``): not classified again.
 
+    Examples
+    --------
+    A rigid rod tumbling once, against itself:
+
+    >>> from actintrack import synthetic, tables
+    >>> rod = synthetic.tumbling_rod_sequence(6.0, n_frames=40)
+    >>> frames = tables.frames_table([tables.frame_row(k, 0, r, time_s=t, strain=rod.shear_rate_s * t)
+    ...                               for k, (r, t) in enumerate(zip(rod.centerlines, rod.time_s))])
+    >>> comparison = compare_tables(frames, frames, a_label="rod", b_labels=["same rod"])
+    >>> comparison.verdict, list(comparison.alignment["event_kind"])
+    ('agree', ['flip', 'flip'])
+
     Returns
     -------
     TableComparison

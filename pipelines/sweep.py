@@ -257,6 +257,13 @@ def load_sweep_config(path=None, overrides: Mapping | None = None) -> tuple[Swee
     ``[execution]`` table (``workers``, ``scheduler``, ``cluster``,
     ``cluster_config``, ``retries``). Overrides (not None) win over the file.
 
+    Examples
+    --------
+    >>> config, execution = load_sweep_config(overrides={"mubar_over_c": "100,1000", "lp_over_l": "2",
+    ...                                                  "diameter_nm": 8.0, "n": 16})
+    >>> config.mubar_over_c, config.n_points, config.physics.diameter_nm, config.n_runs
+    ((100.0, 1000.0), 16, 8.0, 6)
+
     Returns
     -------
     (SweepConfig, execution options dict)
@@ -439,6 +446,17 @@ def run_sweep(config: SweepConfig, out_dir, *, workers: int | None = None, sched
     ``task_function`` replaces :func:`simulate_point` (another simulator, or a
     stand-in in tests); it must write ``<name>_turns.csv`` (or ``.parquet``)
     into the task's folder as :func:`simulate_point` does.
+
+    Examples
+    --------
+    One point, one short run, in this process:
+
+    >>> import pathlib, tempfile
+    >>> config = SweepConfig(mubar_over_c=(100.0,), lp_over_l=(2.0,), seeds=1, strain=2.0, n_points=16)
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     result = run_sweep(config, pathlib.Path(tmp) / "sweep", workers=0, progress=False, figures=False)
+    >>> [outcome.status for outcome in result.report.outcomes]
+    ['done']
     """
     from actintrack.outputs import output_lock
 
