@@ -583,17 +583,13 @@ def image_stage(path, *, pixel_size: float | None = None, frame_interval: float 
 
     Examples
     --------
-    A rendered 5 um rod, three frames (0.103 um/px from the file's metadata):
+    A rendered rod, three frames (0.103 um/px from the file's metadata):
 
     >>> import pathlib, tempfile
-    >>> from actintrack import synthetic
-    >>> from actintrack.render import RenderParams, image_center_um, render_movie
+    >>> from actintrack.render import example_movie
     >>> tmp = tempfile.TemporaryDirectory()
-    >>> render = RenderParams(shape=(96, 96), seed=1)
-    >>> rod = synthetic.straight_rod(5.0, 0.3, center_um=image_center_um(render))
-    >>> movie = pathlib.Path(tmp.name) / "rod.tif"
-    >>> _ = render_movie([rod] * 3, render, movie, frame_interval_s=0.5)
-    >>> stage = image_stage(movie)
+    >>> _ = example_movie(pathlib.Path(tmp.name) / "rod.tif", n_frames=3)
+    >>> stage = image_stage(pathlib.Path(tmp.name) / "rod.tif")
     >>> stage.frames["status"].tolist(), stage.meta["calibration"]["length_unit"]
     (['ok', 'ok', 'ok'], 'um')
     >>> tmp.cleanup()
@@ -683,17 +679,14 @@ def process_movie(path, *, out=None, pixel_size: float | None = None, frame_inte
 
     Examples
     --------
-    A rendered 5 um rod, three frames half a second apart, in a constant shear rate:
+    A rendered rod, three frames half a second apart, in a constant shear rate:
 
     >>> import pathlib, tempfile
-    >>> from actintrack.render import RenderParams, image_center_um, render_movie
-    >>> from actintrack.synthetic import straight_rod
+    >>> from actintrack.render import example_movie
     >>> with tempfile.TemporaryDirectory() as tmp:
-    ...     render = RenderParams(shape=(96, 96), seed=1)
-    ...     movie = pathlib.Path(tmp) / "rod.tif"
-    ...     _ = render_movie([straight_rod(5.0, 0.3, center_um=image_center_um(render))] * 3, render, movie,
-    ...                      frame_interval_s=0.5)
-    ...     result = process_movie(movie, quiet=True, overlay=False, flow=Flow(shear_rate_s=2.0))
+    ...     _ = example_movie(pathlib.Path(tmp) / "rod.tif", n_frames=3, frame_interval_s=0.5)
+    ...     result = process_movie(pathlib.Path(tmp) / "rod.tif", quiet=True, overlay=False,
+    ...                            flow=Flow(shear_rate_s=2.0))
     >>> result.frames["strain"].tolist(), sorted(result.paths)
     ([0.0, 1.0, 2.0], ['centerlines', 'frames', 'meta', 'turns'])
     """

@@ -68,6 +68,7 @@ from .tables import (atomic_write, CENTERLINES_COLUMNS, FRAMES_COLUMNS, centerli
 __all__ = [
     "COORDINATE_CONVENTION",
     "RenderParams",
+    "example_movie",
     "DebrisBlob",
     "DebrisSegment",
     "MovieTruth",
@@ -820,3 +821,38 @@ def _write_hyperstack(path: Path, frames, n_frames: int, params: RenderParams,
         tmp, frames, shape=(n_frames, params.ny, params.nx), dtype=np.uint16,
         imagej=True, resolution=(per_um, per_um),
         metadata={"axes": "TYX", "unit": "um", "finterval": frame_interval_s}))
+
+
+def example_movie(path, *, n_frames: int = 12, length_um: float = 6.0, frame_interval_s: float = 0.1,
+                  seed: int = 1):
+    """A small rendered movie of a rod tumbling once (96 x 96 px, 0.103 um/px), for examples and quick checks.
+
+    Parameters
+    ----------
+    path : path-like
+        Where the ImageJ TIFF is written.
+    n_frames, length_um, frame_interval_s, seed
+        Frames, rod length (um), time between frames (s), noise seed.
+
+    Returns
+    -------
+    ShapeSequence
+        The truth (:func:`actintrack.synthetic.tumbling_rod_sequence`); its
+        ``shear_rate_s`` is the rate the tumble follows.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile, tifffile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     rod = example_movie(pathlib.Path(tmp) / "rod.tif", n_frames=3)
+    ...     shape = tifffile.imread(pathlib.Path(tmp) / "rod.tif").shape
+    >>> shape, rod.kind
+    ((3, 96, 96), 'tumbling_rod')
+    """
+    from .synthetic import tumbling_rod_sequence
+
+    params = RenderParams(shape=(96, 96), seed=seed)
+    rod = tumbling_rod_sequence(length_um, n_frames=n_frames, frame_interval_s=frame_interval_s,
+                                center_um=image_center_um(params))
+    render_movie(rod, params, path, frame_interval_s=frame_interval_s)
+    return rod

@@ -503,12 +503,13 @@ def shear_rate_along_track(frames: pd.DataFrame, geometry: ChannelGeometry, *, s
 
 # --------------------------------------------------------------------------- mubar and c
 
-def bending_rigidity(lp_um: float = 17.0, temperature_c: float = 20.0) -> float:
+def bending_rigidity(lp_um: float | None = None, temperature_c: float | None = None) -> float:
     """Bending rigidity ``B = kB T lp`` in SI units, N m^2 (= J m).
 
     Multiply by :data:`PN_UM2_PER_N_M2` for pN um^2 (17 um at 20 C gives
-    6.88e-26 N m^2 = 0.0688 pN um^2).
+    6.88e-26 N m^2 = 0.0688 pN um^2). None: the default of :class:`actintrack.flow.Physics`.
     """
+    _, lp_um, temperature_c, *_ = _with_defaults(None, lp_um, temperature_c, None, None, None)
     lp_um = _positive("lp_um", lp_um)
     kelvin = float(temperature_c) + _ZERO_CELSIUS_K
     if not kelvin > 0:
@@ -549,9 +550,21 @@ class ElastoViscous:
         return dataclasses.asdict(self)
 
 
-def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float = 5.6e-3, lp_um: float = 17.0,
-                          temperature_c: float = 20.0, diameter_nm: float = 8.0,
-                          sigma_length_um: float = 0.5, sigma_shear_rate_s: float = 0.1) -> ElastoViscous:
+def _with_defaults(viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s):
+    """The values given, the records' defaults (:mod:`actintrack.flow`) for those left as None."""
+    from .flow import Flow, Physics
+
+    physics, flow = Physics(), Flow()
+    pick = lambda value, default: default if value is None else value  # noqa: E731
+    return (pick(viscosity_pa_s, physics.viscosity_pa_s), pick(lp_um, physics.lp_um),
+            pick(temperature_c, physics.temperature_c), pick(diameter_nm, physics.diameter_nm),
+            pick(sigma_length_um, physics.sigma_length_um), pick(sigma_shear_rate_s, flow.sigma_shear_rate_s))
+
+
+def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float | None = None, lp_um: float | None = None,
+                          temperature_c: float | None = None, diameter_nm: float | None = None,
+                          sigma_length_um: float | None = None,
+                          sigma_shear_rate_s: float | None = None) -> ElastoViscous:
     """Elasto-viscous number ``mubar = 8 pi mu |shear_rate| L^4 / B`` and ``c``, with errors.
 
     Parameters
@@ -569,6 +582,9 @@ def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float = 5.6e-
     sigma_length_um, sigma_shear_rate_s : float
         1-sigma uncertainties of L and of the shear rate, independent.
 
+    A value left out (None) is the default of :class:`actintrack.flow.Physics`
+    (or :class:`~actintrack.flow.Flow` for ``sigma_shear_rate_s``), written there once.
+
     Notes
     -----
     First-order propagation: ``mubar ~ L^4 |shear|`` so
@@ -576,6 +592,8 @@ def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float = 5.6e-
     ``sigma_c = 2 sigma_L/L``; ``d ln(mubar/c)/d ln L = 4 - 2/c``, so
     ``sigma_(mubar/c)/(mubar/c) = sqrt(((4 - 2/c) sigma_L/L)^2 + (sigma_shear/shear)^2)``.
     """
+    viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s = _with_defaults(
+        viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s)
     length = np.asarray(length_um, dtype=float)
     shear = np.abs(np.asarray(shear_rate_s, dtype=float))
     mu = _positive("viscosity", viscosity_pa_s)
@@ -607,9 +625,9 @@ def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float = 5.6e-
 
 
 def add_flow_columns(frames: pd.DataFrame, shear_rate_s, *, length_um: float | None = None,
-                     viscosity_pa_s: float = 5.6e-3, lp_um: float = 17.0, temperature_c: float = 20.0,
-                     diameter_nm: float = 8.0, sigma_length_um: float = 0.5,
-                     sigma_shear_rate_s: float = 0.1) -> pd.DataFrame:
+                     viscosity_pa_s: float | None = None, lp_um: float | None = None,
+                     temperature_c: float | None = None, diameter_nm: float | None = None,
+                     sigma_length_um: float | None = None, sigma_shear_rate_s: float | None = None) -> pd.DataFrame:
     """Return a copy of a frames table with strain, mubar, mubar/c and their errors.
 
     Parameters
@@ -672,6 +690,8 @@ def add_flow_columns(frames: pd.DataFrame, shear_rate_s, *, length_um: float | N
             length[positions] = np.median(values) if values.size else np.nan
         else:
             length[positions] = _positive("length_um", length_um)
+    viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s = _with_defaults(
+        viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s)
     numbers = elasto_viscous_number(length, rate, viscosity_pa_s, lp_um, temperature_c, diameter_nm,
                                     sigma_length_um, sigma_shear_rate_s)
     out["strain"] = strain

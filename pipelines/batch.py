@@ -496,13 +496,10 @@ def run_batch(campaign: Campaign, out_dir=None, *, workers: int | None = None, s
     A rendered rod tumbling once, in a constant shear rate, in this process:
 
     >>> import pathlib, tempfile
-    >>> from actintrack.render import RenderParams, image_center_um, render_movie
-    >>> from actintrack.synthetic import tumbling_rod_sequence
+    >>> from actintrack.render import example_movie
     >>> with tempfile.TemporaryDirectory() as tmp:
-    ...     render = RenderParams(shape=(96, 96), seed=1)
-    ...     rod = tumbling_rod_sequence(6.0, n_frames=12, center_um=image_center_um(render))
     ...     movie = pathlib.Path(tmp) / "rod.tif"
-    ...     _ = render_movie(rod, render, movie, frame_interval_s=0.1)
+    ...     rod = example_movie(movie)
     ...     campaign = load_campaign([movie], options={"shear_rate_s": float(rod.shear_rate_s), "overlay": False})
     ...     result = run_batch(campaign, pathlib.Path(tmp) / "campaign", workers=0, progress=False, report=False)
     >>> result.movies[["movie", "shear_source", "n_complete_turns"]].to_dict("records")

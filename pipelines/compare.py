@@ -256,13 +256,10 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
     A rendered rod tumbling once, against one short simulation (no report):
 
     >>> import pathlib, tempfile
-    >>> from actintrack.render import RenderParams, image_center_um, render_movie
-    >>> from actintrack.synthetic import tumbling_rod_sequence
+    >>> from actintrack.render import example_movie
     >>> with tempfile.TemporaryDirectory() as tmp:
-    ...     render = RenderParams(shape=(96, 96), seed=1)
-    ...     rod = tumbling_rod_sequence(6.0, n_frames=12, center_um=image_center_um(render))
     ...     movie = pathlib.Path(tmp) / "rod.tif"
-    ...     _ = render_movie(rod, render, movie, frame_interval_s=0.1)
+    ...     rod = example_movie(movie)
     ...     mc = compare_movie(movie, flow=Flow(shear_rate_s=float(rod.shear_rate_s)), seeds=1, n=16,
     ...                        mobility="local", sim_strain=4.0, quiet=True, report=False,
     ...                        process_options={"overlay": False})

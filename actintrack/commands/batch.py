@@ -26,8 +26,7 @@ DESCRIPTION = (
     "one per core), a running scheduler (--scheduler tcp://host:8786) or a SLURM/PBS cluster. Re-running "
     "skips finished movies and redoes those whose file or settings changed; a failing movie is reported "
     "(errors/<name>.json) and does not stop the others. Physical parameters not given anywhere are "
-    "the paper's: viscosity 5.6e-3 Pa s, lp 17 um, diameter 8 nm, 20 C, channel 150 x 500 um observed "
-    "at z = 150 um. Exit code 1 when some movies failed."
+    "the paper's (the defaults listed with each option). Exit code 1 when some movies failed."
 )
 ORDER = 55
 
