@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from ..errors import ActintrackError
+from ._options import add_flow_physics
 from ._options import print_result
 
 NAME = "theory"
@@ -22,7 +23,7 @@ ORDER = 70
 def add_arguments(parser) -> None:
     parser.add_argument("--c", type=float, default=None, help="slenderness c = -ln(eps^2 e) (> 2)")
     parser.add_argument("--length-um", type=float, default=None, help="filament length L, um")
-    parser.add_argument("--diameter-nm", type=float, default=8.0, help="filament diameter d, nm")
+    add_flow_physics(parser, flow=False, physics=("diameter_nm",))  # --diameter-nm (Physics' default)
     m = parser.add_mutually_exclusive_group()
     m.add_argument("--mu-bar", type=float, default=None, help="elasto-viscous number for the J-shape solution")
     m.add_argument("--mu-bar-over-c", type=float, default=None, help="mubar/c for the J-shape solution")
@@ -37,6 +38,9 @@ def _positive(option, value):
 
 def run(args) -> int:
     from .. import theory  # scipy is imported only when the command runs
+    from ._options import physics_from_args
+
+    args.diameter_nm = physics_from_args(args).diameter_nm  # the record's default when not given
 
     _positive("--length-um", args.length_um)
     _positive("--diameter-nm", args.diameter_nm)
