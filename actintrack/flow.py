@@ -7,7 +7,7 @@ the records that ``process``, ``batch``, ``compare`` and ``sweep`` hold; the
 campaign files' keys are their field names. :func:`flow_columns` adds
 ``shear_rate_s``, ``strain``, ``mubar``, ``c``, ``mubar_over_c`` (and their
 ``*_err``, and ``channel_y_um``, ``flow_velocity_um_s`` for a channel flow) to a
-frames table. Defaults are written here and nowhere else. Errors name the
+frames table. Defaults: :mod:`actintrack.defaults`, nowhere else. Errors name the
 fields (``viscosity_pa_s``), which the command line shows as its flags.
 
 The sources of the shear rate and what each assumes: docs/flow.md; the names
@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import defaults
 from .errors import ActintrackError
 
 __all__ = ["Physics", "Flow", "SHEAR_SOURCES", "FlowPlan", "flow_columns", "records_from_mapping",
@@ -92,12 +93,12 @@ class Physics:
     >>> Physics(lp_um=10.0).validate()
     """
 
-    viscosity_pa_s: float = 5.6e-3
-    lp_um: float = 17.0
-    temperature_c: float = 20.0
-    diameter_nm: float = 8.0
-    sigma_length_um: float = 0.5
-    sigma_lp_um: float = 1.0
+    viscosity_pa_s: float = defaults.VISCOSITY_PA_S
+    lp_um: float = defaults.LP_UM
+    temperature_c: float = defaults.TEMPERATURE_C
+    diameter_nm: float = defaults.DIAMETER_NM
+    sigma_length_um: float = defaults.SIGMA_LENGTH_UM
+    sigma_lp_um: float = defaults.SIGMA_LP_UM
 
     def validate(self) -> None:
         """Raise :class:`ActintrackError`, naming the field, for a value no run can use."""
@@ -166,15 +167,15 @@ class Flow:
 
     shear_rate_s: float | None = None
     flow_rate_nl_s: float | None = None
-    width_um: float = 150.0
-    height_um: float = 500.0
-    z_um: float = 150.0
+    width_um: float = defaults.WIDTH_UM
+    height_um: float = defaults.HEIGHT_UM
+    z_um: float = defaults.Z_UM
     y_um: float | None = None
     stage_csv: str | None = None
     stage_y_offset_um: float | None = None
     image_y_sign: int = 1
     y_from_velocity: str | None = None
-    sigma_shear_rate_s: float = 0.1
+    sigma_shear_rate_s: float = defaults.SIGMA_SHEAR_RATE_S
     sigma_y_um: float = 0.0
 
     def __post_init__(self):

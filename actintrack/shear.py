@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import defaults
 from .errors import ActintrackError
 
 __all__ = [
@@ -94,9 +95,9 @@ class ChannelGeometry:
     The defaults are the paper's channel (W = 150 um, H = 500 um, z = 150 um).
     """
 
-    width_um: float = 150.0
-    height_um: float = 500.0
-    z_um: float = 150.0
+    width_um: float = defaults.WIDTH_UM
+    height_um: float = defaults.HEIGHT_UM
+    z_um: float = defaults.Z_UM
     flow_rate_nl_s: float
 
     def __post_init__(self):
@@ -507,7 +508,7 @@ def bending_rigidity(lp_um: float | None = None, temperature_c: float | None = N
     """Bending rigidity ``B = kB T lp`` in SI units, N m^2 (= J m).
 
     Multiply by :data:`PN_UM2_PER_N_M2` for pN um^2 (17 um at 20 C gives
-    6.88e-26 N m^2 = 0.0688 pN um^2). None: the default of :class:`actintrack.flow.Physics`.
+    6.88e-26 N m^2 = 0.0688 pN um^2). None: the default (:mod:`actintrack.defaults`).
     """
     _, lp_um, temperature_c, *_ = _with_defaults(None, lp_um, temperature_c, None, None, None)
     lp_um = _positive("lp_um", lp_um)
@@ -551,14 +552,12 @@ class ElastoViscous:
 
 
 def _with_defaults(viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s):
-    """The values given, the records' defaults (:mod:`actintrack.flow`) for those left as None."""
-    from .flow import Flow, Physics
-
-    physics, flow = Physics(), Flow()
+    """The values given, the defaults (:mod:`actintrack.defaults`) for those left as None."""
+    d = defaults
     pick = lambda value, default: default if value is None else value  # noqa: E731
-    return (pick(viscosity_pa_s, physics.viscosity_pa_s), pick(lp_um, physics.lp_um),
-            pick(temperature_c, physics.temperature_c), pick(diameter_nm, physics.diameter_nm),
-            pick(sigma_length_um, physics.sigma_length_um), pick(sigma_shear_rate_s, flow.sigma_shear_rate_s))
+    return (pick(viscosity_pa_s, d.VISCOSITY_PA_S), pick(lp_um, d.LP_UM), pick(temperature_c, d.TEMPERATURE_C),
+            pick(diameter_nm, d.DIAMETER_NM), pick(sigma_length_um, d.SIGMA_LENGTH_UM),
+            pick(sigma_shear_rate_s, d.SIGMA_SHEAR_RATE_S))
 
 
 def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float | None = None, lp_um: float | None = None,
@@ -582,8 +581,8 @@ def elasto_viscous_number(length_um, shear_rate_s, viscosity_pa_s: float | None 
     sigma_length_um, sigma_shear_rate_s : float
         1-sigma uncertainties of L and of the shear rate, independent.
 
-    A value left out (None) is the default of :class:`actintrack.flow.Physics`
-    (or :class:`~actintrack.flow.Flow` for ``sigma_shear_rate_s``), written there once.
+    A value left out (None) is the default of :mod:`actintrack.defaults` (those
+    of :class:`actintrack.flow.Physics` and :class:`~actintrack.flow.Flow`).
 
     Notes
     -----
