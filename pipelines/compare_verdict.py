@@ -46,13 +46,18 @@ All statistics are calibrated together by one **permutation test**: the
 experiment's and the ensemble's turns are pooled, and ``n_permutations``
 times a random set of as many turns as the experiment has plays the
 experiment (the tolerance always applied to that side). If the experiment
-is one more run of the model, its turns are exchangeable with the
-ensemble's and every permutation is as likely as the observed split. Each
-statistic's p-value is its rank among the permutations; the **combined
-p-value** is the rank of the smallest p-value among the permutations'
-smallest p-values (a min-p test), which accounts for the correlation of
-the measures (max E and min omega move together) without Bonferroni's
-loss. The verdict is
+is one more run of the model, cut to the same strain window (the caller
+classifies the runs' turns over the experiment's strain span, so that
+censoring by the window's ends treats both sides alike), its turns are
+exchangeable with the ensemble's and every permutation is as likely as the
+observed split. Each statistic's p-value is its rank among the
+permutations; the **combined p-value** is the rank of Fisher's
+``-sum log p`` among the permutations' own Fisher sums. Fisher's sum gains
+when several statistics lean the same way (a tumbling ensemble against a
+buckling filament differs a little in regime shares, E and the time between
+turns at once), and the calibration by the same permutations accounts for
+the correlation of the statistics (max E and min omega move together)
+without Bonferroni's loss. The verdict is
 
 - ``disagree`` when the combined p-value is below ``alpha`` (0.05), so the
   false-alarm rate is ``alpha`` for an experiment that is a run of the
@@ -556,8 +561,10 @@ def turns_verdict(experiment_turns: pd.DataFrame, ensemble_turns: pd.DataFrame,
     stats = np.column_stack(columns)                          # (M, statistics)
     scored = np.isfinite(stats[0])
     p_each = np.column_stack([_upper_p_values(stats[:, j]) for j in range(stats.shape[1])])
-    min_p = np.min(np.where(scored[None, :], p_each, 1.0), axis=1)
-    p_combined = float(np.mean(min_p <= min_p[0]))
+    # Fisher's combination of the statistics' p-values, itself calibrated by the same permutations
+    # (so the correlation of the statistics costs no level): large when several are small.
+    fisher = -np.sum(np.where(scored[None, :], np.log(p_each), 0.0), axis=1)
+    p_combined = float(np.mean(fisher >= fisher[0]))
 
     observables = {}
     for j, name in enumerate(names):
@@ -577,17 +584,19 @@ def turns_verdict(experiment_turns: pd.DataFrame, ensemble_turns: pd.DataFrame,
             p_value=p, scored=bool(scored[j]))
 
     n_scored = int(scored.sum())
-    test = f"min-p permutation test over {n_scored} statistics, {params.n_permutations} permutations"
+    test = (f"Fisher combination of {n_scored} statistics, calibrated by {params.n_permutations} "
+            "permutations")
     if p_combined < params.alpha:
         verdict = "disagree"
-        worst = sorted((ov for ov in observables.values() if ov.scored and ov.p_value < params.alpha),
-                       key=lambda ov: ov.p_value)
+        ranked = sorted((ov for ov in observables.values() if ov.scored), key=lambda ov: ov.p_value)
+        # the statistics below alpha alone, or (when only their combination is) the two smallest
+        worst = [ov for ov in ranked if ov.p_value < params.alpha] or ranked[:2]
         parts = []
         for ov in worst:
             where = ("" if ov.observable == "regime"
                      else f" at ensemble quantile {ov.median_quantile:.2f}")
             parts.append(f"{TURN_OBSERVABLE_LABELS[ov.observable]}{where} (p = {ov.p_value:.3g})")
-        why = (f"DISAGREE: {', '.join(parts) or 'the statistics together'}; combined p = {p_combined:.3g} < "
+        why = (f"DISAGREE: {', '.join(parts)}; combined p = {p_combined:.3g} < "
                f"{params.alpha:g} ({test}); {regimes_text}")
     else:
         verdict = "agree"
