@@ -35,8 +35,8 @@ ensemble values ``y`` (a mid-rank with a half count, so 0 < q < 1), and the
 statistic is ``|sum Phi^-1(q)| / sqrt(k)`` over the experiment's ``k``
 values (a Stouffer sum: about N(0, 1) when the experiment is one more draw
 of the ensemble, large when its values sit to one side). Before ranking,
-each experimental value is moved towards the ensemble's median by at most
-its **measurement tolerance** (:class:`TurnsVerdictParams`), so that a
+each experimental value is moved towards the median of the pooled values by
+at most its **measurement tolerance** (:class:`TurnsVerdictParams`), so that a
 systematic reading difference of the image pipeline smaller than that
 cannot decide the verdict.
 
@@ -164,7 +164,7 @@ class TurnsVerdictParams:
         Seed of the permutations (the verdict is reproducible).
     tolerance_abs, tolerance_rel : dict
         Measurement tolerance per measure, absolute (the measure's units) and
-        relative (fraction of the ensemble's median); they add. Defaults:
+        relative (fraction of the pooled median); they add. Defaults:
         max E 0.5 + 20 % (on the rendered movies of the benchmark,
         ``process`` read the peaks of C turns about 15 % above the matched
         simulations' resolution-filtered E; 0.5 is the curves' E floor),
@@ -206,9 +206,9 @@ class TurnsVerdictParams:
             if bad:
                 raise ActintrackError(f"TurnsVerdictParams.{which}: must be non-negative numbers ({', '.join(bad)})")
 
-    def tolerance(self, name: str, ensemble_median: float) -> float:
-        """Measurement tolerance of a measure at the ensemble's median (its units)."""
-        rel = self.tolerance_rel.get(name, 0.0) * abs(ensemble_median) if math.isfinite(ensemble_median) else 0.0
+    def tolerance(self, name: str, median: float) -> float:
+        """Measurement tolerance of a measure at the pooled median (its units)."""
+        rel = self.tolerance_rel.get(name, 0.0) * abs(median) if math.isfinite(median) else 0.0
         return self.tolerance_abs.get(name, 0.0) + rel
 
 
@@ -544,7 +544,8 @@ def turns_verdict(experiment_turns: pd.DataFrame, ensemble_turns: pd.DataFrame,
         values = _numeric(pool, name)
         valid = np.isfinite(values)
         ensemble_values = values[k:][valid[k:]]
-        median = float(np.median(ensemble_values)) if ensemble_values.size else float("nan")
+        # the pooled median, a function of the pool alone: every split is then treated alike
+        median = float(np.median(values[valid])) if ensemble_values.size else float("nan")
         tol = params.tolerance(name, median)
         shifted = values - np.clip(values - median, -tol, tol) if math.isfinite(median) else values
         stats = _measure_statistics(values, valid, shifted, picks, params.min_values)
