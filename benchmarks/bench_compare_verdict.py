@@ -10,12 +10,10 @@ peak SNR about 10, 192 x 192 px, a frame every 0.1 strain) and processed by
 are what ``process`` reads from the images.
 
 Ensembles: ``--seeds`` runs at 0.1x, 1x, 3x and 10x the true mubar (same L,
-lp/L, c, start), their turns classified from the frames table low-passed to
-the optical resolution over the movie's strain window, as ``compare`` does
-for its verdict (its runs are longer, for the alignment of the curves, and
-cut to the experiment's span for the turns; a run cut is the same run as a
-shorter one with the same seed, so the ensembles here are run for the
-movie's strain only). At 0.1x (mubar/c = 60) the filament tumbles, at 10x
+lp/L, c, start) of the duration ``compare`` gives its runs (1.5 x the
+movie's strain + 4), their turns classified from the frames table low-passed
+to the optical resolution over the movie's strain window, by the function
+``compare`` calls (:func:`pipelines.compare_verdict.ensemble_turns`). At 0.1x (mubar/c = 60) the filament tumbles, at 10x
 (6000) it makes U turns, at 3x (1800) it still buckles into C shapes, more
 strongly. Each ensemble is shared by all movies.
 
@@ -60,7 +58,8 @@ from actintrack.shape import center_of_mass  # noqa: E402
 from actintrack.shear import elasto_viscous_number, slenderness_c  # noqa: E402
 from actintrack.turns import classify_turns  # noqa: E402
 from pipelines.compare import child_seeds  # noqa: E402
-from pipelines.compare_verdict import TURN_OBSERVABLES, TurnsVerdictParams, turns_verdict, usable_turns  # noqa: E402
+from pipelines.compare_verdict import (TURN_OBSERVABLES, TurnsVerdictParams, ensemble_turns,  # noqa: E402
+                                       turns_verdict, usable_turns)
 from simulation import SimulationParams, simulate  # noqa: E402
 
 LENGTH_UM = 17.0
@@ -106,13 +105,16 @@ def make_movies(n_movies: int, mubar: float, rate: float, strain: float, n_point
     return out
 
 
-def make_ensemble(mubar: float, rate: float, seeds: int, strain: float, n_points: int) -> pd.DataFrame:
-    pieces = []
+def make_ensemble(mubar: float, rate: float, seeds: int, strain: float, window: float, n_points: int) -> pd.DataFrame:
+    """Turns of ``seeds`` runs of ``strain`` units over their first ``window`` (what compare scores)."""
+    runs = []
     for k, seed in enumerate(child_seeds(7, seeds)):
-        t = _simulated_turns(_run(mubar, seed, strain, n_points), rate)
-        t.insert(0, "source", f"sim{k}")
-        pieces.append(t)
-    return pd.concat(pieces, ignore_index=True)
+        trajectory = _run(mubar, seed, strain, n_points)
+        runs.append({"label": f"sim{k}",
+                     "frames": trajectory.frames_table(length_um=LENGTH_UM, lp_um=LP_UM, shear_rate=rate,
+                                                       resolution=DEFAULT_RESOLUTION),
+                     "centerlines": trajectory.centerlines_table(length_um=LENGTH_UM)})
+    return ensemble_turns(runs, window)
 
 
 def reading_differences(movies) -> pd.DataFrame:
@@ -148,11 +150,11 @@ def main(argv=None) -> int:
     c = slenderness_c(LENGTH_UM)
     mubar = MUBAR_OVER_C * c
     rate = mubar / elasto_viscous_number(LENGTH_UM, 1.0, lp_um=LP_UM).mubar
-    ens_strain = args.movie_strain
+    ens_strain = 1.5 * args.movie_strain + 4.0
     print(f"L = {LENGTH_UM} um, lp/L = {LP_UM / LENGTH_UM:g}, c = {c:.2f}, true mubar = {mubar:.0f} "
           f"(mubar/c = {MUBAR_OVER_C:g}), shear rate {rate:.4f} 1/s, N = {args.n}, nonlocal")
     print(f"{args.movies} movies of {args.movie_strain:g} strain; ensembles of {args.seeds} runs x "
-          f"{ens_strain:g} strain at {', '.join(f'{r:g}x' for r in RATIOS)}")
+          f"{ens_strain:g} strain (turns over the first {args.movie_strain:g}) at {', '.join(f'{r:g}x' for r in RATIOS)}")
     seconds = {}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -161,7 +163,7 @@ def main(argv=None) -> int:
     ensembles = {}
     t0 = time.perf_counter()
     for ratio in RATIOS:
-        ensembles[ratio] = make_ensemble(ratio * mubar, rate, args.seeds, ens_strain, args.n)
+        ensembles[ratio] = make_ensemble(ratio * mubar, rate, args.seeds, ens_strain, args.movie_strain, args.n)
         counts = usable_turns(ensembles[ratio])["regime"].value_counts().to_dict()
         print(f"  ensemble {ratio:g}x: {len(usable_turns(ensembles[ratio]))} usable turns {counts}", flush=True)
     seconds["ensembles"] = time.perf_counter() - t0

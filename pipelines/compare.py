@@ -100,6 +100,14 @@ Verdict: **agree** when every observable's score is at most
 ``agree_score`` (3.0, three spreads), **disagree** when one exceeds it, **inconclusive** when
 fewer than ``min_samples`` samples are covered by two members or less than
 ``min_coverage`` of the reference's samples are.
+
+For a movie, :func:`compare_movie` also scores the experiment's turns against
+the distribution of the runs' turns over the same strain window
+(:mod:`pipelines.compare_verdict`: regime shares, max E, min omega, delta chi,
+fold radius, V_snake and the strain between turns, one permutation test) and
+combines the two: **disagree** when either disagrees, **agree** when one
+agrees and the other agrees or cannot decide, **inconclusive** when neither
+decides (:func:`pipelines.compare_verdict.combine_verdicts`).
 """
 
 from __future__ import annotations
@@ -274,7 +282,11 @@ class CompareParams:
     sigma_lp_um : float
         1-sigma uncertainty of lp (um), for the error of lp/L; 1 (17 +- 1 um).
     seeds : int
-        Number of simulations (independent noise).
+        Number of simulations (independent noise); 8: the turns verdict needs
+        at least 10 turns of the runs within the movie's strain window, and
+        each run shows about as many as the movie (3-5 in 60 strain units,
+        fewer in the U-turn regime, where 4 runs gave fewer than 10 turns for
+        every movie of ``benchmarks/bench_compare_verdict.py``).
     base_seed : int
         Root of the ``SeedSequence`` whose children seed the runs.
     sim_strain : float or None
@@ -301,7 +313,7 @@ class CompareParams:
     sigma_shear_rate_s: float = 0.1
     sigma_y_um: float = 0.0
     sigma_lp_um: float = 1.0
-    seeds: int = 4
+    seeds: int = 8
     base_seed: int = 0
     sim_strain: float | None = None
     n_points: int = 64
@@ -1210,6 +1222,8 @@ class MovieComparison:
         Output name -> file written.
     seconds : dict
         Wall time of each step.
+    turns_verdict : TurnsVerdict or None
+        The experiment's turns against the runs' (:mod:`pipelines.compare_verdict`).
     """
 
     movie: Path
@@ -1225,10 +1239,16 @@ class MovieComparison:
     out: Path
     paths: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
+    turns_verdict: object = None
 
     @property
     def verdict(self) -> str:
-        return self.comparison.verdict
+        """Curves and turns combined (:func:`pipelines.compare_verdict.combine_verdicts`)."""
+        from .compare_verdict import combine_verdicts
+
+        if self.turns_verdict is None:
+            return self.comparison.verdict
+        return combine_verdicts(self.comparison.verdict, self.turns_verdict.verdict)
 
     def summary(self) -> dict:
         """JSON-ready summary (what ``--json`` prints)."""
@@ -1236,6 +1256,13 @@ class MovieComparison:
                "matched": tables.to_jsonable(self.matched.as_dict()),
                "seeds": [s["seed"] for s in self.simulations], "mirrored": self.mirrored}
         out.update(self.comparison.summary())
+        if self.turns_verdict is not None:
+            curves, turns = self.comparison.verdict, self.turns_verdict.verdict
+            out.update(curves_verdict=curves, curves_verdict_line=out["verdict_line"], verdict=self.verdict,
+                       turns_verdict=self.turns_verdict.summary())
+            out["verdict_line"] = (f"{self.verdict.upper()} (curves: {curves}, turns: {turns}; disagree when either "
+                                   f"disagrees)\n  curves: {out['curves_verdict_line']}\n  turns: "
+                                   f"{self.turns_verdict.reason}")
         out["outputs"] = {k: str(v) for k, v in self.paths.items()}
         return tables.to_jsonable(out)
 
@@ -1253,7 +1280,7 @@ def _shear_spec(shear_rate, channel) -> str:
 def compare_movie(movie_path, *, shear_rate: float | None = None, width_um: float = 150.0,
                   height_um: float = 500.0, z_um: float = 150.0, flow_rate_nl_s: float | None = None,
                   y_um: float | None = None, viscosity: float = 5.6e-3, lp_um: float = 17.0,
-                  diameter_nm: float = 8.0, temperature_c: float = 20.0, seeds: int = 4, seed: int = 0,
+                  diameter_nm: float = 8.0, temperature_c: float = 20.0, seeds: int = 8, seed: int = 0,
                   sim_strain: float | None = None, n: int = 64, mobility: str = "nonlocal",
                   out=None, quiet: bool = False, pixel_size: float | None = None,
                   frame_interval: float | None = None, channel: int | None = None, frames=None,
@@ -1274,7 +1301,7 @@ def compare_movie(movie_path, *, shear_rate: float | None = None, width_um: floa
     viscosity, lp_um, diameter_nm, temperature_c : float
         Pa s, um, nm, Celsius.
     seeds : int
-        Number of simulations.
+        Number of simulations (8, see :class:`CompareParams`).
     seed : int
         Root seed (``SeedSequence``) of the simulations.
     sim_strain : float, optional
@@ -1398,6 +1425,10 @@ def compare_movie(movie_path, *, shear_rate: float | None = None, width_um: floa
         comparison = compare_tables(exp_frames, [s["frames"] for s in sims], a_centerlines=exp_lines,
                                     b_centerlines=[s["centerlines"] for s in sims], a_label="experiment",
                                     b_labels=[s["label"] for s in sims], params=params.agreement)
+        # the experiment's turns against the runs' turns over the movie's strain window
+        from .compare_verdict import movie_turns_verdict, write_turns_verdict
+
+        turns_result = movie_turns_verdict(comparison.reference_turns, exp_frames, sims, params.agreement.turns)
         seconds["compare"] = time.perf_counter() - t0
 
         mc = MovieComparison(movie=movie_path, matched=matched, comparison=comparison, experiment_frames=exp_frames,
@@ -1407,10 +1438,12 @@ def compare_movie(movie_path, *, shear_rate: float | None = None, width_um: floa
                                             "channel": channel, "z": options.get("z")},
                              out=out_dir)
         mc.paths.update({f"process_{k}": Path(v) for k, v in result.paths.items()})
+        mc.turns_verdict = turns_result
 
         # 6. tables, figures, report
         t0 = time.perf_counter()
         mc.paths.update(write_comparison_tables(comparison, write_dir, stem))
+        mc.paths.update(write_turns_verdict(turns_result, write_dir, stem))
         sim_dir = write_dir / "simulations"
         for s in sims:
             mc.paths[f"{s['label']}_frames"] = tables.write_table(s["frames"], sim_dir / f"{stem}_{s['label']}_frames.csv")

@@ -114,6 +114,9 @@ __all__ = [
     "usable_turns",
     "turns_verdict",
     "combine_verdicts",
+    "ensemble_turns",
+    "movie_turns_verdict",
+    "write_turns_verdict",
 ]
 
 #: Regimes that count in the shares (``unclassified`` turns are left out).
@@ -627,3 +630,81 @@ def combine_verdicts(curves: str, turns: str) -> str:
     if "agree" in (curves, turns):
         return "agree"
     return "inconclusive"
+
+
+# ---------------------------------------------------------------- for compare_movie
+def ensemble_turns(simulations, strain_span: float, turn_params=None) -> pd.DataFrame:
+    """Turns of each run over the experiment's strain window, in one table with a ``source`` column.
+
+    Parameters
+    ----------
+    simulations : list of dict
+        Runs as :func:`pipelines.compare.compare_movie` keeps them: ``label``,
+        ``frames`` (at the optical resolution) and ``centerlines``.
+    strain_span : float
+        The experiment's strain span; each run is cut to its first
+        ``strain_span`` strain units before its turns are classified, so that
+        a run is observed as long as the experiment was (the runs are longer,
+        for the alignment of the curves, and a longer window would see longer
+        intervals between turns more often than the experiment can).
+    turn_params : TurnParams, optional
+        Thresholds of :func:`actintrack.turns.classify_turns` (those of the experiment's turns).
+    """
+    from actintrack.turns import classify_turns
+
+    pieces = []
+    for run in simulations:
+        frames = run["frames"]
+        strain = pd.to_numeric(frames["strain"], errors="coerce")
+        cut = frames[(strain - strain.min() <= strain_span + 1e-9).to_numpy()]
+        lines = run.get("centerlines")
+        if lines is not None:
+            lines = lines[lines["frame"].isin(cut["frame"])]
+        try:
+            turns = classify_turns(cut, lines, turn_params)
+        except ActintrackError:
+            continue  # a run too short to classify adds no turn
+        if not turns.empty:
+            turns.insert(0, "source", run["label"])
+            pieces.append(turns)
+    if not pieces:
+        return pd.DataFrame({"source": pd.Series(dtype=object), "regime": pd.Series(dtype=object)})
+    return pd.concat(pieces, ignore_index=True)
+
+
+def movie_turns_verdict(experiment_turns: pd.DataFrame, experiment_frames: pd.DataFrame, simulations,
+                        turn_params=None, params: TurnsVerdictParams | None = None,
+                        filament: int = 0) -> TurnsVerdict:
+    """The turns verdict of :func:`pipelines.compare.compare_movie`: the movie's turns against its runs'.
+
+    The runs' turns are classified over the movie's strain span (of filament
+    ``filament``'s frames) by :func:`ensemble_turns`.
+    """
+    frames = experiment_frames
+    if "filament" in frames.columns:
+        frames = frames[pd.to_numeric(frames["filament"], errors="coerce") == filament]
+    strain = pd.to_numeric(frames["strain"], errors="coerce").to_numpy(dtype=float)
+    strain = strain[np.isfinite(strain)]
+    if strain.size < 2:
+        raise ActintrackError("experiment: no strain axis for the turns verdict (give the shear rate)")
+    ensemble = ensemble_turns(simulations, float(strain.max() - strain.min()), turn_params)
+    gap = turn_params.max_gap_frames if turn_params is not None else 3
+    experiment = experiment_turns if isinstance(experiment_turns, pd.DataFrame) and "regime" in experiment_turns \
+        else pd.DataFrame({"regime": pd.Series(dtype=object)})
+    return turns_verdict(experiment, ensemble, params, max_gap_frames=gap)
+
+
+def write_turns_verdict(result: TurnsVerdict, out_dir, stem: str) -> dict:
+    """Write ``<stem>_compare_turns_verdict.csv`` (one row per statistic) and ``.json`` (the summary)."""
+    import json
+    from pathlib import Path
+
+    out_dir = Path(out_dir)
+    summary = result.summary()
+    summary["turn_quantiles"] = tables.to_jsonable(result.turn_quantiles.to_dict(orient="records"))
+    text = json.dumps(tables.to_jsonable(summary), indent=2, allow_nan=False)
+    json_path = tables.atomic_write(out_dir / f"{stem}_compare_turns_verdict.json",
+                                    lambda tmp: Path(tmp).write_text(text + "\n", encoding="utf-8"))
+    return {"turns_verdict": tables.write_table(result.observables_table(),
+                                                out_dir / f"{stem}_compare_turns_verdict.csv"),
+            "turns_verdict_json": json_path}

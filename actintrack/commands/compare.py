@@ -43,7 +43,7 @@ def add_arguments(parser) -> None:
                    help="filament position across the channel, um from the side wall")
     add_physics(parser)
     g = parser.add_argument_group("matched simulations")
-    g.add_argument("--seeds", type=int, default=4, help="number of simulations (independent noise)")
+    g.add_argument("--seeds", type=int, default=8, help="number of simulations (independent noise; 8 for the turns verdict)")
     g.add_argument("--seed", type=int, default=0, help="root seed; each run's seed is a SeedSequence child of it")
     g.add_argument("--sim-strain", type=float, default=None, metavar="STRAIN",
                    help="duration of each simulation in strain units [default: 1.5 x the movie's span + 4]")
