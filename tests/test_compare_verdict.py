@@ -189,3 +189,55 @@ def test_combined_verdict_disagrees_when_either_does_and_agrees_when_one_agrees_
     assert combine_verdicts("inconclusive", "cannot tell") == "inconclusive"
     with pytest.raises(ActintrackError):
         combine_verdicts("maybe", "agree")
+
+
+def _flipping_rod_run(label: str, events, strain_end: float, length_um: float = 8.0):
+    """A straight rod whose axis makes a clockwise half turn (tanh-shaped, 1 strain wide) at each event."""
+    from actintrack.synthetic import straight_rod
+    from actintrack.tables import centerline_rows, centerlines_table, frame_row, frames_table
+
+    strain = np.arange(0.0, strain_end + 1e-9, 0.1)
+    angle = -0.5 * np.pi * sum(1 + np.tanh(2.0 * (strain - s)) for s in events)
+    lines = [straight_rod(length_um, a, n_points=41) for a in angle]
+    frames = frames_table(frame_row(k, 0, r, time_s=float(s), strain=float(s)) for k, (r, s) in
+                          enumerate(zip(lines, strain)))
+    centerlines = centerlines_table(centerline_rows(k, 0, r) for k, r in enumerate(lines))
+    return {"label": label, "frames": frames, "centerlines": centerlines}
+
+
+def test_ensemble_turns_are_classified_over_the_experiments_strain_window_only():
+    from pipelines.compare_verdict import ensemble_turns, movie_turns_verdict
+
+    runs = [_flipping_rod_run(f"sim{k}", [5 + k, 15 + k, 25 + k, 35 + k, 45 + k], 50.0) for k in range(3)]
+    full = ensemble_turns(runs, 50.0)
+    window = ensemble_turns(runs, 30.0)
+    assert set(full["source"]) == {"sim0", "sim1", "sim2"}
+    # five flips per run in 50 strain, three in the first 30 (events at 5-7, 15-17, 25-27)
+    assert (full.groupby("source")["turn"].count() == 5).all()
+    assert (window.groupby("source")["turn"].count() == 3).all()
+    assert window["strain_end"].max() <= 30.0 + 1e-9
+    assert set(window["regime"]) == {"tumble"}  # straight rods
+    # the same thing through movie_turns_verdict: an experiment of 30 strain sees 3 x 3 ensemble turns
+    experiment = _flipping_rod_run("exp", [5, 15, 25], 30.0)
+    from actintrack.turns import classify_turns
+
+    exp_turns = classify_turns(experiment["frames"], experiment["centerlines"])
+    result = movie_turns_verdict(exp_turns, experiment["frames"], runs,
+                                 params=TurnsVerdictParams(min_ensemble_turns=5))
+    assert result.n_ensemble_turns == 9 and result.n_members == 3 and result.n_experiment_turns == 3
+    assert result.ensemble_regimes == {"tumble": 9}
+
+
+def test_the_turns_verdict_is_written_as_a_table_and_a_json_summary(tmp_path):
+    import json
+
+    from pipelines.compare_verdict import write_turns_verdict
+
+    rng = np.random.default_rng(6)
+    result = turns_verdict(_turns(rng, 4), _turns(rng, 30, source="sim"))
+    paths = write_turns_verdict(result, tmp_path, "movie")
+    table = pd.read_csv(paths["turns_verdict"])
+    assert list(table["observable"])[:3] == ["regime", "max_energy", "min_omega"]
+    summary = json.loads(paths["turns_verdict_json"].read_text())
+    assert summary["verdict"] == result.verdict and summary["p_value"] == pytest.approx(result.p_value)
+    assert len(summary["turn_quantiles"]) == 4
