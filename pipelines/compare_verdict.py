@@ -146,8 +146,8 @@ class TurnsVerdictParams:
     ----------
     alpha : float
         False-alarm rate: ``disagree`` when the combined p-value is below it
-        (0.05: of ten movies that are runs of the matched model, 9.1 in 10
-        sets on average keep at least nine agreeing).
+        (0.05: ten movies that are runs of the matched model then have at
+        most one false alarm with probability 0.91).
     min_experiment_turns : int
         Fewer usable experimental turns give ``cannot tell`` (2: one turn
         decides nothing about a distribution, and a single misclassified
@@ -169,8 +169,9 @@ class TurnsVerdictParams:
         Measurement tolerance per measure, absolute (the measure's units) and
         relative (fraction of the pooled median); they add. Defaults:
         max E 0.5 + 20 % (on the rendered movies of the benchmark,
-        ``process`` read the peaks of C turns about 15 % above the matched
-        simulations' resolution-filtered E; 0.5 is the curves' E floor),
+        ``process`` read max E of the turns 11 % above the movie's own run's
+        resolution-filtered E (median over 44 turns; 5-95 %: -4 to +28 %);
+        0.5 is the curves' E floor),
         min omega 0.02 (the curves' omega floor), delta chi 0.05 rad (the
         chi floor), fold radius 0.1 um + 10 % (about a pixel, and the 10 %
         to which the PSF-smoothed fold is known), V_snake 10 %, strain
@@ -267,7 +268,7 @@ class TurnsVerdict:
     reason : str
         One line that says why, with the numbers.
     p_value : float
-        Combined (min-p permutation) p-value; NaN for ``cannot tell``.
+        Combined p-value (Fisher's combination, permutation-calibrated); NaN for ``cannot tell``.
     n_experiment_turns, n_ensemble_turns : int
         Usable turns (complete, regime decided).
     n_members : int
