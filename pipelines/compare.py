@@ -1537,6 +1537,7 @@ def _movie_meta(mc: MovieComparison, movie_path: Path) -> dict:
                            "L_ee/L for folds; experiment aligned on its first complete event, each run on its "
                            "event of the same kind that best covers the experiment"),
         "comparison": mc.comparison.summary(),
+        "turns_verdict": mc.turns_verdict.summary() if mc.turns_verdict is not None else None,
         "out": str(mc.out),
         "outputs": {k: str(Path(v).name) for k, v in mc.paths.items()},
         "seconds": mc.seconds,
