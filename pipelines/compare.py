@@ -67,7 +67,11 @@ class CompareParams:
         Viscosity, lp, temperature, diameter and their uncertainties
         (:class:`actintrack.flow.Physics`).
     seeds : int
-        Number of simulations (independent noise).
+        Number of simulations (independent noise); 8: the turns verdict needs
+        at least 10 turns of the runs within the movie's strain window, and
+        each run shows about as many as the movie (3-5 in 60 strain units,
+        fewer in the U-turn regime, where 4 runs gave fewer than 10 turns for
+        every movie of ``benchmarks/bench_compare_verdict.py``).
     base_seed : int
         Root of the ``SeedSequence`` whose children seed the runs.
     sim_strain : float or None
@@ -87,7 +91,7 @@ class CompareParams:
     """
 
     physics: Physics = field(default_factory=Physics)
-    seeds: int = 4
+    seeds: int = 8
     base_seed: int = 0
     sim_strain: float | None = None
     n_points: int = 64
@@ -164,10 +168,16 @@ class MovieComparison:
     paths: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     report_notes: dict = field(default_factory=dict)
+    turns_verdict: object = None
 
     @property
     def verdict(self) -> str:
-        return self.comparison.verdict
+        """Curves and turns combined (:func:`pipelines.compare_verdict.combine_verdicts`)."""
+        from .compare_verdict import combine_verdicts
+
+        if self.turns_verdict is None:
+            return self.comparison.verdict
+        return combine_verdicts(self.comparison.verdict, self.turns_verdict.verdict)
 
     def summary(self) -> dict:
         """JSON-ready summary (what ``--json`` prints)."""
@@ -175,6 +185,13 @@ class MovieComparison:
                "matched": tables.to_jsonable(self.matched.as_dict()),
                "seeds": [s["seed"] for s in self.simulations], "mirrored": self.mirrored}
         out.update(self.comparison.summary())
+        if self.turns_verdict is not None:
+            curves, turns = self.comparison.verdict, self.turns_verdict.verdict
+            out.update(curves_verdict=curves, curves_verdict_line=out["verdict_line"], verdict=self.verdict,
+                       turns_verdict=self.turns_verdict.summary())
+            out["verdict_line"] = (f"{self.verdict.upper()} (curves: {curves}, turns: {turns}; disagree when either "
+                                   f"disagrees)\n  curves: {out['curves_verdict_line']}\n  turns: "
+                                   f"{self.turns_verdict.reason}")
         out["outputs"] = {k: str(v) for k, v in self.paths.items()}
         return tables.to_jsonable(out)
 
@@ -193,7 +210,7 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
                   shear_rate: float | None = None, width_um: float | None = None,
                   height_um: float | None = None, z_um: float | None = None, flow_rate_nl_s: float | None = None,
                   y_um: float | None = None, viscosity: float | None = None, lp_um: float | None = None,
-                  diameter_nm: float | None = None, temperature_c: float | None = None, seeds: int = 4, seed: int = 0,
+                  diameter_nm: float | None = None, temperature_c: float | None = None, seeds: int = 8, seed: int = 0,
                   sim_strain: float | None = None, n: int = 64, mobility: str = "nonlocal",
                   out=None, quiet: bool = False, pixel_size: float | None = None,
                   frame_interval: float | None = None, channel: int | None = None, frames=None,
@@ -222,7 +239,7 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
     viscosity, lp_um, diameter_nm, temperature_c : float
         Pa s, um, nm, Celsius.
     seeds : int
-        Number of simulations.
+        Number of simulations (8, see :class:`CompareParams`).
     seed : int
         Root seed (``SeedSequence``) of the simulations.
     sim_strain : float, optional
@@ -381,6 +398,10 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
                                     b_labels=[s["label"] for s in sims], params=params.agreement,
                                     a_turns=result.turns if not mirrored and options.get("turns", params.agreement.turns)
                                     == params.agreement.turns else None)
+        # the experiment's turns against the runs' turns over the movie's strain window
+        from .compare_verdict import movie_turns_verdict, write_turns_verdict
+
+        turns_result = movie_turns_verdict(comparison.reference_turns, exp_frames, sims, params.agreement.turns)
         seconds["compare"] = time.perf_counter() - t0
 
         mc = MovieComparison(movie=movie_path, matched=matched, comparison=comparison, experiment_frames=exp_frames,
@@ -390,10 +411,12 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
                                             "channel": channel, "z": options.get("z")},
                              out=out_dir)
         mc.paths.update({f"process_{k}": Path(v) for k, v in result.paths.items()})
+        mc.turns_verdict = turns_result
 
         # 6. tables, figures, report
         t0 = time.perf_counter()
         mc.paths.update(write_comparison_tables(comparison, write_dir, stem))
+        mc.paths.update(write_turns_verdict(turns_result, write_dir, stem))
         sim_dir = write_dir / "simulations"
         for s in sims:
             mc.paths[f"{s['label']}_frames"] = tables.write_table(s["frames"], sim_dir / f"{stem}_{s['label']}_frames.csv")
@@ -436,6 +459,7 @@ def _movie_meta(mc: MovieComparison, movie_path: Path) -> dict:
                            "L_ee/L for folds; experiment aligned on its first complete event, each run on its "
                            "event of the same kind that best covers the experiment"),
         "comparison": mc.comparison.summary(),
+        "turns_verdict": mc.turns_verdict.summary() if mc.turns_verdict is not None else None,
         "out": str(mc.out),
         "outputs": {k: str(Path(v).name) for k, v in mc.paths.items()},
         "seconds": mc.seconds,

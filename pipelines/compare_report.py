@@ -309,6 +309,16 @@ def _centerline_lookup(centerlines: pd.DataFrame | None):
     return lambda frame: groups.get(int(frame))
 
 
+def _turns_verdict_section(section: Section, verdict):
+    """The experiment's turns against the ensemble's (:mod:`pipelines.compare_verdict`)."""
+    section.verdict(f"turns: {verdict.verdict.upper()}: {verdict.reason}",
+                    {"agree": "good", "disagree": "bad"}.get(verdict.verdict, "neutral"))
+    section.table(verdict.observables_table(),
+                  caption=f"Turns: {verdict.n_experiment_turns} experimental against {verdict.n_ensemble_turns} "
+                          f"simulated turns of {verdict.n_members} runs over the movie's strain window "
+                          "(ensemble quantiles, permutation p-values)")
+
+
 def _scores_section(section: Section, comparison):
     scores = comparison.scores_table()
     section.verdict(comparison.verdict_line, {"agree": "good", "disagree": "bad"}.get(comparison.verdict, "neutral"))
@@ -383,9 +393,16 @@ def write_movie_report(mc, out_dir, stem: str, n_phases: int = 6, formats=("png"
                                  f"(mubar = {matched.mubar:.4g}, c = {matched.c:.3g}, lp/L = {matched.lp_over_L:.3g})",
                         footer=str(mc.movie))
 
-    # --- verdict first
+    # --- verdict first: the combined one, then the curves' and the turns' parts
     s = report.section("Verdict", "verdict")
+    tv = getattr(mc, "turns_verdict", None)
+    if tv is not None:
+        s.verdict(f"{mc.verdict.upper()} overall (curves: {comparison.verdict}, turns: {tv.verdict}; "
+                  "disagree when either disagrees)",
+                  {"agree": "good", "disagree": "bad"}.get(mc.verdict, "neutral"))
     _scores_section(s, comparison)
+    if tv is not None:
+        _turns_verdict_section(s, tv)
 
     # --- parameters
     s = report.section("Parameters", "parameters")
