@@ -299,7 +299,7 @@ def test_compiled_lambda_search_matches_the_stepwise_search(monkeypatch):
     results = {}
     for hint in (None, 2.0):
         results[hint] = C.smooth_points(pts, sigmas, lam_hint=hint)
-    monkeypatch.setattr(C, "_lambda_search_kernel", lambda *a: (a[2], 0.0, 0.0, 0.0, 1))
+    monkeypatch.setattr(C.refine, "_lambda_search_kernel", lambda *a: (a[2], 0.0, 0.0, 0.0, 1))
     for hint, (z, info) in results.items():
         z_slow, info_slow = C.smooth_points(pts, sigmas, lam_hint=hint)
         assert info["lam"] == pytest.approx(info_slow["lam"], rel=1e-9)
@@ -332,9 +332,9 @@ def test_refinement_end_to_end_agrees_with_the_numpy_form(monkeypatch):
     # targets, and would catch any real change of the arithmetic.
     frames = _rendered_frames(4)
     fast = [C.detect_filaments(f) for f in frames]
-    monkeypatch.setattr(C, "_gather_strips", _gather_reference)
-    monkeypatch.setattr(C, "_mean_shift", _mean_shift_reference)
-    monkeypatch.setattr(C, "_gaussian_fits", _gaussian_fits_reference)
+    monkeypatch.setattr(C.refine, "_gather_strips", _gather_reference)
+    monkeypatch.setattr(C.refine, "_mean_shift", _mean_shift_reference)
+    monkeypatch.setattr(C.refine, "_gaussian_fits", _gaussian_fits_reference)
     slow = [C.detect_filaments(f) for f in frames]
     n_compared = 0
     for a_dets, b_dets in zip(fast, slow):

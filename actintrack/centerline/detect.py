@@ -1,0 +1,521 @@
+"""Detection of the filaments of a frame: each object traced, refined and checked against its light and shape."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ..segment import Segmentation, SegmentParams, as_float_image, segment_frame, subtract_images
+from ..shape import arclength, contour_length, curvature
+from .graph import prune_graph, skeleton_graph
+from .params import CenterlineParams, Detection, Prior
+from .paths import resolve_path
+from .refine import _runs, _smooth_resample, _uniform, refine_centerline, smooth_points
+
+
+def _match_priors(labels: np.ndarray, priors: list, radius: float, min_overlap: float) -> dict:
+    """Best prior for each label: {label: (prior index, overlap, competitors)}."""
+    if not priors:
+        return {}
+    r = max(1, int(round(radius)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    ny, nx = labels.shape
+    by_label: dict = {}
+    for i, prior in enumerate(priors):
+        pts = np.rint(np.asarray(prior.points_rc, dtype=float)).astype(int)
+        inside = (pts[:, 0] >= 0) & (pts[:, 0] < ny) & (pts[:, 1] >= 0) & (pts[:, 1] < nx)
+        if not inside.any():
+            continue
+        # The dilated labels are needed only at the prior's points: dilate the
+        # window around them (r pixels more on each side, so every value read
+        # is exactly that of the whole dilated image) instead of the frame.
+        p = pts[inside]
+        r0, c0 = max(0, p[:, 0].min() - r), max(0, p[:, 1].min() - r)
+        r1, c1 = min(ny, p[:, 0].max() + r + 1), min(nx, p[:, 1].max() + r + 1)
+        grown = cv2.dilate(labels[r0:r1, c0:c1].astype(np.float32), kernel)
+        hit = grown[p[:, 0] - r0, p[:, 1] - c0].astype(int)
+        counts = np.bincount(hit[hit > 0]) if np.any(hit > 0) else np.zeros(1, int)
+        for lab in np.flatnonzero(counts):
+            overlap = counts[lab] / len(pts)
+            if overlap >= min_overlap:
+                by_label.setdefault(int(lab), []).append((overlap, i))
+    result = {}
+    for lab, cands in by_label.items():
+        cands.sort(reverse=True)
+        result[lab] = (cands[0][1], cands[0][0], [i for _, i in cands[1:]])
+    return result
+
+
+def _thick_runs(path: np.ndarray, mask_crop: np.ndarray, smoothed_crop: np.ndarray, offset_rc,
+                threshold: float, sigma_eff: float, margin_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where along a skeleton path the mask is wider than one strand can make it.
+
+    A single blurred line of peak ``S`` (smoothed units) above a threshold
+    ``T`` is ``w = sigma_eff sqrt(2 ln(S / T))`` wide on each side. Two strands
+    closer than the blur can separate make one band that is wider than that
+    (the mask reaches half the separation further out, while the smoothed
+    value between them is no higher). The half-width is read from the
+    distance transform of the mask at the path's pixels.
+
+    Returns the path's arclength and a flag per path point.
+    """
+    framed = np.zeros((mask_crop.shape[0] + 2, mask_crop.shape[1] + 2), dtype=np.uint8)
+    framed[1:-1, 1:-1] = mask_crop
+    dist = cv2.distanceTransform(framed, cv2.DIST_L2, 5)[1:-1, 1:-1]
+    rc = np.rint(path - np.asarray(offset_rc, dtype=float)).astype(int)
+    rc[:, 0] = np.clip(rc[:, 0], 0, mask_crop.shape[0] - 1)
+    rc[:, 1] = np.clip(rc[:, 1], 0, mask_crop.shape[1] - 1)
+    half_width = dist[rc[:, 0], rc[:, 1]] - 0.5
+    ridge = smoothed_crop[rc[:, 0], rc[:, 1]]
+    ratio = np.maximum(ridge / max(threshold, 1e-12), 1.0) if threshold > 0 else np.ones(len(rc))
+    expected = sigma_eff * np.sqrt(2.0 * np.log(ratio))
+    return arclength(path), half_width > expected + margin_px
+
+
+def trim_end_hooks(path: np.ndarray, max_hook_px: float = 6.0, min_turn_deg: float = 40.0,
+                   body_px: float = 8.0, max_body_turn_deg: float = 15.0) -> tuple[np.ndarray, list]:
+    """Cut the short sharp hooks that thinning leaves at the ends of a skeleton path.
+
+    Thinning a blunt or noisy mask end often leaves a fork whose shorter
+    branch the spur pruning removes; the path then starts with the other
+    branch, a few pixels running off at an angle to the filament, and the
+    centreline inherits the hook (the profile fits there run nearly along
+    the filament, so they cannot move it back): its bending energy comes out
+    many times the true one (a straight rod at SNR 4 read E = 17). A hook is
+    an end piece of arclength ``2 <= a <= max_hook_px`` whose chord turns by
+    more than ``min_turn_deg`` from the next ``body_px`` of the path, *while
+    that body runs straight on* (its own chord turns by less than
+    ``max_body_turn_deg`` from the following ``body_px``): a corner, not a
+    curl. A real curl of the filament's end is curved throughout, so its body
+    keeps turning (a fold of radius 4.4 px, the tightest the benchmarks hold,
+    turns by ~100 deg over 8 px) and it is left alone. The cut end is
+    recovered by the end fit (:func:`fit_end`), which extends the centreline
+    along its end tangent to the half-maximum of the intensity.
+
+    Returns the path (a view of the input, trimmed) and the arclengths cut
+    at each end that had a hook.
+    """
+    path = np.asarray(path, dtype=float)
+    cuts = []
+    if max_hook_px <= 0 or len(path) < 4:
+        return path, cuts
+    min_turn = math.radians(min_turn_deg)
+    max_body_turn = math.radians(max_body_turn_deg)
+
+    def direction(a, b):
+        d = b - a
+        n = math.hypot(d[0], d[1])
+        return d / n if n > 0 else None
+
+    def angle(u, v):
+        return math.acos(float(np.clip(np.dot(u, v), -1.0, 1.0)))
+
+    def hook_end(pts) -> int:
+        """Index where the hook at pts[0] ends (0: none)."""
+        s = arclength(pts)
+        if s[-1] < 3.0 * max_hook_px + 2.0 * body_px:
+            return 0  # too short to tell a hook from the filament's own shape
+        best, best_turn = 0, min_turn
+        for k in np.flatnonzero((s >= 2.0) & (s <= max_hook_px)):
+            j = int(np.searchsorted(s, s[k] + body_px))
+            m = int(np.searchsorted(s, s[k] + 2.0 * body_px))
+            if m >= len(pts):
+                break
+            hook, body, beyond = direction(pts[0], pts[k]), direction(pts[k], pts[j]), direction(pts[j], pts[m])
+            if hook is None or body is None or beyond is None:
+                continue
+            turn = angle(hook, body)
+            if turn > best_turn and angle(body, beyond) < max_body_turn:
+                best, best_turn = int(k), turn
+        return best
+
+    start = hook_end(path)
+    stop = len(path) - hook_end(path[::-1])
+    if start:
+        cuts.append(round(float(arclength(path[: start + 1])[-1]), 1))
+    if stop < len(path):
+        cuts.append(round(float(arclength(path[stop - 1:])[-1]), 1))
+    return path[start:stop], cuts
+
+
+def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_px: int,
+                 noise_sigma: float, params: CenterlineParams, prior: Prior | None = None,
+                 mask_crop: np.ndarray | None = None, smoothed_crop: np.ndarray | None = None,
+                 threshold: float = float("nan"), blur_sigma_px: float = 1.0):
+    """Graph, path and refined centreline of one object.
+
+    Parameters
+    ----------
+    signal : 2D array
+        Raw frame minus background (the whole frame).
+    skeleton_crop, mask_crop, smoothed_crop : 2D arrays
+        The object's skeleton, mask and smoothed image in its bounding box.
+    offset_rc : (int, int)
+        The bounding box's origin.
+    area_px, noise_sigma, params, prior
+        As in :func:`detect_filaments`.
+    threshold, blur_sigma_px : float
+        Segmentation threshold (smoothed units) and blur sigma, for the
+        self-contact test on the mask width (skipped when ``mask_crop`` is
+        None).
+
+    Returns
+    -------
+    (points_rc or None, status, skeleton_length_px, diagnostics)
+    """
+    diag: dict = {}
+    n_skel = int(np.count_nonzero(skeleton_crop))
+    if n_skel < max(2, 0.5 * params.min_length_px):
+        return None, "too_small", float(n_skel), diag
+    graph = skeleton_graph(skeleton_crop, offset_rc)
+    prune_graph(graph, params.spur_length_px, params.junction_merge_px, params.min_loop_px)
+    skeleton_length = graph.total_length
+    choice = resolve_path(graph, params, prior)
+    other_strands = choice.info.pop("other_strands_rc", [])
+    diag.update(choice.info)
+    if choice.points is not None:
+        skeleton_length = contour_length(choice.points) if len(choice.points) > 1 else 0.0
+    longest = skeleton_length
+    if longest < params.min_length_px or longest**2 / max(area_px, 1) < params.min_elongation:
+        return None, "too_small", float(skeleton_length), diag
+    if choice.points is None:
+        return None, choice.status, float(skeleton_length), diag
+    path = choice.points
+    path, hooks = trim_end_hooks(path, params.end_hook_px, params.end_hook_deg)
+    if hooks:
+        diag["end_hooks_trimmed_px"] = hooks
+    exclude = [np.asarray(p, dtype=float) for p in choice.info.get("crossing_nodes", ())]
+    # A pruned side branch of some length marks something touching the
+    # filament there (the stubs of a short piece of debris crossing it);
+    # its light would pull the profile fits. End forks (near a tip) are the
+    # skeleton's own artefact and are left alone.
+    s_path = arclength(path)
+    for position, length in graph.pruned:
+        if length < params.side_branch_px:
+            continue
+        k = int(np.argmin(np.hypot(path[:, 0] - position[0], path[:, 1] - position[1])))
+        if min(s_path[k], s_path[-1] - s_path[k]) > params.spur_length_px:
+            exclude.append(position)
+    if len(exclude) > len(choice.info.get("crossing_nodes", ())):
+        diag["side_branches"] = len(exclude) - len(choice.info.get("crossing_nodes", ()))
+    if mask_crop is not None and smoothed_crop is not None and math.isfinite(threshold):
+        psf_guess = params.psf_sigma_px or 1.5
+        sigma_eff = math.sqrt(psf_guess**2 + blur_sigma_px**2)
+        s_path, thick = _thick_runs(path, mask_crop, smoothed_crop, offset_rc, threshold, sigma_eff,
+                                    params.thick_margin_px)
+        if exclude:
+            ex = np.asarray(exclude)
+            near = np.min(np.hypot(path[:, None, 0] - ex[None, :, 0], path[:, None, 1] - ex[None, :, 1]), axis=1)
+            thick &= near > 2.5 * psf_guess + 1.0
+        longest_thick = 0.0
+        for a, b in _runs(thick):
+            # short thick stretches are tight folds (their inside fills in)
+            # or blobs on the filament; only long ones are two strands
+            run = float(s_path[min(b, len(s_path) - 1)] - s_path[a])
+            longest_thick = max(longest_thick, run)
+        diag["thick_run_px"] = round(longest_thick, 1)
+        if longest_thick >= params.min_contact_px:
+            diag["best_guess_rc"] = path
+            return None, "self_contact", float(skeleton_length), diag
+    if not params.refine:
+        z = _uniform(path, params.refine_spacing_px)
+        z, _ = smooth_points(z, np.full(len(z), 0.35), method="sure")
+        return _smooth_resample(z, params.spacing_px), "ok", float(skeleton_length), diag
+    # Where another object's strand runs within the PSF's reach of the path
+    # (the whole overlap of a shallow crossing, the foot of a T), the
+    # profiles hold its light too: those points get no weight, not only
+    # the ones next to the junction.
+    near_others = [p for strand in other_strands for p in np.asarray(strand, dtype=float)[::2]]
+    points, rinfo = refine_centerline(signal, path, noise_sigma, params, exclude_rc=exclude + near_others)
+    diag.update(rinfo)
+    if points is None:
+        return None, "out_of_focus", float(skeleton_length), diag
+    status = "ok"
+    if rinfo.get("doubled_run_px", 0.0) >= params.min_contact_px:
+        diag["best_guess_rc"] = points
+        return None, "self_contact", float(skeleton_length), diag
+    if params.min_bend_radius_px > 0 and len(points) >= 5:
+        _, kappa = curvature(points)
+        tightest = float(np.nanmax(np.abs(kappa[1:-1])))
+        diag["max_curvature_per_px"] = round(tightest, 3)
+        if tightest * params.min_bend_radius_px > 1.0:
+            # a corner: two filaments meeting (a "<", a T traced round its
+            # corner), not one filament's fold
+            diag["corner"] = True
+            diag["best_guess_rc"] = points
+            return None, "ambiguous", float(skeleton_length), diag
+    touching = end_touches_body(points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    if touching:
+        diag["end_touches_body"] = touching
+        diag["best_guess_rc"] = points
+        return None, "self_contact", float(skeleton_length), diag
+    if params.max_unexplained_ridge_px > 0 and mask_crop is not None:
+        unexplained, beside = unexplained_ridge(signal, points, other_strands, mask_crop, offset_rc,
+                                                noise_sigma, params)
+        diag["unexplained_ridge_px"] = round(unexplained, 1)
+        if unexplained > params.max_unexplained_ridge_px:
+            diag["best_guess_rc"] = points
+            return None, "self_contact" if beside else "ambiguous", float(skeleton_length), diag
+    sigma_fit = rinfo.get("psf_sigma_px", float("nan"))
+    if (not rinfo.get("snr", 0.0) >= params.min_snr) or (
+            math.isfinite(sigma_fit) and sigma_fit > params.max_profile_sigma_px):
+        status = "out_of_focus"
+    return points, status, float(skeleton_length), diag
+
+
+def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
+    """How many ends of a centreline point into (or lie on) the filament's own body.
+
+    An end curling round onto its own body ('6', 'P', the end of a loop) has
+    its end fit read the body's light as its own continuation, so its length
+    cannot be measured. An end touches when its end point, or the ray
+    continuing it along its end tangent over ``3 sigma + 3`` px (the part of
+    the end fit's window, see :func:`fit_end`, where the fitted edge's own
+    light still is), comes within ``sigma + 1`` px of a part of the
+    centreline more than ``4 (sigma + 1)`` px plus the ray's length of
+    arclength away (so not its own neighbourhood). The arms of a hairpin
+    lie beside each other, parallel: the ray runs along the other arm, at
+    the arm separation, and the end does not touch unless the arms are
+    closer than ``sigma + 1`` (0.24 um for a 1.3 px PSF at 0.103 um/px,
+    under the 0.45 um the benchmarks hold). An end 1.5 um from the body,
+    pointing at it (a J of a beating microtubule), is left alone.
+    """
+    pts = np.asarray(points, dtype=float)
+    if not math.isfinite(psf_sigma) or psf_sigma <= 0:
+        psf_sigma = 1.5
+    s = arclength(pts)
+    reach = psf_sigma + 1.0
+    ray_len = 3.0 * psf_sigma + 3.0
+    exclude = 4.0 * reach + ray_len
+    count = 0
+    for which in ("first", "last"):
+        seq, sq = (pts, s) if which == "last" else (pts[::-1], s[-1] - s[::-1])
+        far = seq[sq < sq[-1] - exclude]
+        if not len(far):
+            continue
+        back = min(3.0, 0.5 * sq[-1])
+        p_back = np.array([np.interp(sq[-1] - back, sq, seq[:, 0]), np.interp(sq[-1] - back, sq, seq[:, 1])])
+        t = seq[-1] - p_back
+        t /= max(math.hypot(t[0], t[1]), 1e-9)
+        ray = seq[-1] + np.arange(0.0, ray_len + 1e-9, 0.5)[:, None] * t
+        d = np.hypot(ray[:, None, 0] - far[None, :, 0], ray[:, None, 1] - far[None, :, 1])
+        if d.min() <= reach:
+            count += 1
+    return count
+
+
+def unexplained_ridge(signal: np.ndarray, points: np.ndarray, other_strands: list, mask_crop: np.ndarray,
+                      offset_rc, noise_sigma: float, params: CenterlineParams) -> tuple[float, bool]:
+    """Longest piece of ridge in an object that the traced centreline does not explain.
+
+    The object's line points (:func:`actintrack.ridge.ridge_points` on the
+    raw frame minus background, at the PSF scale, inside the object's mask
+    grown by one pixel) must each lie within ``ridge_explain_px`` of the
+    centreline, or within 2.5 px of a strand of the skeleton graph the path
+    leaves to something else (``other_strands``: another object crossing or
+    touching the filament, a side branch; the pruned spurs are not among
+    them),
+    or up to 3 px straight on beyond one of the centreline's ends. What is left is
+    light of a strand the trace does not claim: where the threshold mask
+    merged two strands into one band (a hook lying beside its own body, the
+    arms of a tight hairpin), the skeleton runs down the band and the
+    centreline follows one arm or the middle; the raw frame's ridges show
+    both arms.
+
+    A straight piece that crosses the filament's course at more than 50 deg
+    is something else lying across it and does not count.
+
+    Returns the pixel count of the largest 8-connected unexplained piece
+    (about its length in px) and whether it lies beside the centreline
+    (within 8 px: a strand of the filament itself, rather than something
+    else).
+    """
+    from scipy.spatial import cKDTree
+
+    from ..ridge import RidgeParams, ridge_points
+
+    r0, c0 = (int(v) for v in offset_rc)
+    h, w = mask_crop.shape
+    ridges = ridge_points(signal, (r0, c0, r0 + h, c0 + w), noise_sigma,
+                          RidgeParams(sigma_px=params.ridge_sigma_px, high_snr=params.ridge_high_snr,
+                                      low_snr=params.ridge_low_snr))
+    if not len(ridges.rc):
+        return 0.0, False
+    grown = cv2.dilate(mask_crop.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    local = ridges.pixel_rc - (r0, c0)
+    in_object = grown[local[:, 0], local[:, 1]]
+    dense = _uniform(np.asarray(points, dtype=float), 0.25, min_points=2)
+    d_line, nearest = cKDTree(dense).query(ridges.rc)
+    tangents = np.gradient(dense, axis=0)
+    tangents /= np.maximum(np.hypot(tangents[:, 0], tangents[:, 1]), 1e-12)[:, None]
+    # near the centreline *and* running along it: a trace that zigzags
+    # between two unresolved arms passes near both arms' line points, but
+    # across them
+    along = np.abs(np.sum(tangents[nearest] * ridges.tangent, axis=1)) >= math.cos(math.radians(35.0))
+    explained = (d_line <= params.ridge_explain_px) & along
+    # just beyond the ends, straight on (the end fit may stop a pixel or
+    # two short of where the detector still sees a ridge)
+    for end, inner in ((dense[0], dense[min(8, len(dense) - 1)]), (dense[-1], dense[max(len(dense) - 9, 0)])):
+        out = end - inner
+        out /= max(math.hypot(out[0], out[1]), 1e-12)
+        rel = ridges.rc - end
+        ahead = rel @ out
+        lateral = np.abs(rel[:, 0] * out[1] - rel[:, 1] * out[0])
+        explained |= (ahead >= 0) & (ahead <= 3.0) & (lateral <= params.ridge_explain_px)
+    if other_strands:
+        other = np.vstack([np.asarray(e, dtype=float) for e in other_strands])
+        d_other, _ = cKDTree(other).query(ridges.rc)
+        explained |= d_other <= 2.5
+    left = in_object & ~explained
+    if not left.any():
+        return 0.0, False
+    canvas = np.zeros((h, w), np.uint8)
+    canvas[local[left, 0], local[left, 1]] = 1
+    # Line points of one ridge can skip a pixel (the sub-pixel maximum falls
+    # between two pixel centres): link across one-pixel gaps, then count the
+    # points themselves.
+    bridged = cv2.dilate(canvas, np.ones((3, 3), np.uint8))
+    n_lab, lab = cv2.connectedComponents(bridged, connectivity=8)
+    piece_of = lab[local[left, 0], local[left, 1]]
+    sizes = np.bincount(piece_of, minlength=n_lab)
+    left_rc, left_near, left_d = ridges.rc[left], nearest[left], d_line[left]
+    longest, beside = 0.0, False
+    for piece in np.argsort(sizes)[::-1]:
+        if piece == 0 or sizes[piece] <= longest:
+            break
+        members = piece_of == piece
+        if sizes[piece] >= 3:
+            # A straight piece (its points' second principal axis under 0.4
+            # of the first; a short bright rod's end adds a kink) crossing the filament's course at more than
+            # 50 deg is something else lying across it (debris, another
+            # filament whose skeleton was pruned to stubs), not a strand of
+            # this one: the filament's own strands (a hook, the other arm of
+            # a fold) run along its course. The course is the chord of the
+            # centreline over +-10 px around the piece, which a trace
+            # zigzagging between two unresolved arms still follows.
+            pts = left_rc[members]
+            centred = pts - pts.mean(axis=0)
+            _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+            i = int(np.median(left_near[members]))
+            chord = dense[min(i + 40, len(dense) - 1)] - dense[max(i - 40, 0)]
+            chord /= max(math.hypot(chord[0], chord[1]), 1e-12)
+            straight = sv[1] < 0.4 * sv[0]  # a curved piece (a fold's apex, sv ratio 0.6-0.7) is the filament's own
+            if straight and abs(float(vt[0] @ chord)) < math.cos(math.radians(50.0)):
+                continue
+        longest = float(sizes[piece])
+        beside = bool(np.median(left_d[members]) <= 8.0)
+    return longest, beside
+
+
+def _orient_like(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Reverse ``points`` if that brings its ends closer to the reference's ends."""
+    same = np.hypot(*(points[0] - reference[0])) + np.hypot(*(points[-1] - reference[-1]))
+    swapped = np.hypot(*(points[0] - reference[-1])) + np.hypot(*(points[-1] - reference[0]))
+    return points[::-1].copy() if swapped < same else points
+
+
+def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = None,
+                     centerline_params: CenterlineParams | None = None,
+                     priors: list | None = None,
+                     segmentation: Segmentation | None = None) -> list:
+    """Every object of a frame, with a centreline where one can be trusted.
+
+    Parameters
+    ----------
+    frame : (ny, nx) array
+        Raw frame (counts).
+    segment_params : SegmentParams, optional
+    centerline_params : CenterlineParams, optional
+    priors : list of Prior, optional
+        Known filaments from earlier frames. A prior applies to the object on
+        which at least ``prior_min_overlap`` of its points fall; it then picks
+        the path through junctions, orients the centreline like itself, and
+        a fitted length off by more than ``length_tolerance`` is not ``ok``
+        (``self_contact`` if shorter: the filament folded onto itself;
+        ``ambiguous`` if longer: it merged with something).
+    segmentation : Segmentation, optional
+        Reuse a segmentation of this frame.
+
+    Returns
+    -------
+    list of Detection
+        One per labelled object, in label order.
+    """
+    segment_params = segment_params or SegmentParams()
+    params = centerline_params or CenterlineParams()
+    if segmentation is None:
+        segmentation = segment_frame(frame, segment_params)
+    raw = segmentation.float_image_of(frame)
+    if raw is None:
+        raw = as_float_image(frame)
+    background = segmentation.background
+    signal = subtract_images(raw, background) if background is not None else raw - np.float32(np.median(raw))
+    labels = segmentation.labels
+    ny, nx = labels.shape
+    n_obj = int(labels.max()) if labels.size else 0
+    if n_obj == 0:
+        return []
+    matches = _match_priors(labels, priors or [], params.prior_match_radius_px, params.prior_min_overlap)
+    if segmentation.bboxes is not None and len(segmentation.bboxes) == n_obj + 1:
+        boxes = [tuple(int(v) for v in row) for row in segmentation.bboxes]
+    else:
+        boxes = _bounding_boxes(labels, n_obj)
+    detections = []
+    margin = params.border_margin_px
+    for lab in range(1, n_obj + 1):
+        r0, c0, r1, c1 = boxes[lab]
+        crop_labels = labels[r0:r1, c0:c1]
+        mask = crop_labels == lab
+        area = int(mask.sum())
+        weights = np.clip(segmentation.smoothed[r0:r1, c0:c1], 0, None) * mask
+        total = float(weights.sum())
+        rr, cc = np.nonzero(mask)
+        if total > 0:
+            com = (float((weights[rr, cc] * rr).sum() / total) + r0, float((weights[rr, cc] * cc).sum() / total) + c0)
+        else:
+            com = (float(rr.mean()) + r0, float(cc.mean()) + c0)
+        touches = bool(r0 < margin or c0 < margin or r1 > ny - margin or c1 > nx - margin)
+        skel = segmentation.skeleton[r0:r1, c0:c1] & mask
+        match = matches.get(lab)
+        prior = priors[match[0]] if match else None
+        points, status, skel_len, diag = trace_object(
+            signal, skel, (r0, c0), area, segmentation.noise_sigma, params, prior,
+            mask_crop=mask, smoothed_crop=segmentation.smoothed[r0:r1, c0:c1],
+            threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
+        if match:
+            diag["prior_overlap"] = round(match[1], 3)
+            if match[2]:
+                diag["competing_priors"] = match[2]
+        if points is not None and prior is not None:
+            points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
+            length = contour_length(points)
+            rel = (length - prior.length_px) / prior.length_px
+            diag["length_vs_prior"] = round(rel, 4)
+            if status == "ok" and abs(rel) > params.length_tolerance:
+                diag["best_guess_rc"] = points
+                status = "self_contact" if rel < 0 else "ambiguous"
+                points = None
+        if diag.get("left_image"):
+            touches = True
+        if touches and status not in ("too_small",):
+            if status in ("ambiguous", "self_contact"):
+                diag["unresolved"] = status
+            status = "touches_border"
+        detections.append(Detection(
+            label=lab, points_rc=points, status=status, com_rc=com, area_px=area,
+            bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
+            touches_border=touches, prior_index=match[0] if match else None, diagnostics=diag))
+    return detections
+
+
+def _bounding_boxes(labels: np.ndarray, n_obj: int) -> list:
+    """(r0, c0, r1, c1) per label 1..n (index 0 unused)."""
+    boxes = [(0, 0, 0, 0)] * (n_obj + 1)
+    from scipy import ndimage
+
+    for lab, sl in enumerate(ndimage.find_objects(labels, max_label=n_obj), start=1):
+        if sl is not None:
+            boxes[lab] = (sl[0].start, sl[1].start, sl[0].stop, sl[1].stop)
+    return boxes

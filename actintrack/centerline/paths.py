@@ -1,0 +1,493 @@
+"""Paths through the junctions of a skeleton graph: branch pairing by straightness, strands, trails and their judgement."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..shape import arclength
+from .graph import SkeletonGraph
+from .params import CenterlineParams, Prior
+
+
+def _end_direction(points: np.ndarray, near: float = 2.0, far: float = 8.0) -> np.ndarray:
+    """Unit direction leaving the first point of a chain (from ``near`` to ``far`` px in)."""
+    s = arclength(points)
+    total = s[-1]
+    if total <= 0:
+        return np.array([0.0, 0.0])
+    far = min(far, total)
+    near = min(near, 0.4 * far)
+    p_near = np.array([np.interp(near, s, points[:, 0]), np.interp(near, s, points[:, 1])])
+    p_far = np.array([np.interp(far, s, points[:, 0]), np.interp(far, s, points[:, 1])])
+    d = p_far - p_near
+    if not np.any(d):
+        d = points[-1] - points[0]
+    n = np.hypot(*d)
+    return d / n if n > 0 else d
+
+
+def _edge_ends_at(graph: SkeletonGraph, node: int) -> list:
+    """``(edge index, end)`` pairs incident to a node; end 0 = the edge's start."""
+    ends = []
+    for k, e in enumerate(graph.edges):
+        if e.a == node:
+            ends.append((k, 0))
+        if e.b == node:
+            ends.append((k, 1))
+    return ends
+
+
+def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
+    """Direction in which edge ``k`` leaves its node at ``end``.
+
+    Measured from 3 px beyond the node (plus the radius of a merged node) to
+    10 px further: the skeleton near a junction is bent by the other branch.
+    """
+    e = graph.edges[k]
+    pts = e.points if end == 0 else e.points[::-1]
+    node = e.a if end == 0 else e.b
+    near = 3.0 + graph.radius.get(node, 0.0)
+    return _end_direction(pts, near=near, far=near + 10.0)
+
+
+def _best_pairings(dirs: list, max_deflection: float) -> list:
+    """All pairings of a junction's branches, sorted by cost.
+
+    Each entry is ``(cost, pairs)``; ``cost`` is the total deflection of the
+    pairs plus ``max_deflection`` for every unpaired branch beyond the
+    unavoidable one (odd degree), so pairing is preferred while straight.
+    """
+    n = len(dirs)
+    deflection = np.full((n, n), np.inf)
+    for i in range(n):
+        for j in range(i + 1, n):
+            cosang = float(np.clip(-np.dot(dirs[i], dirs[j]), -1.0, 1.0))
+            deflection[i, j] = deflection[j, i] = math.acos(cosang)
+    results = []
+
+    def recurse(remaining: tuple, pairs: list, cost: float):
+        if not remaining:
+            results.append((cost, list(pairs)))
+            return
+        i = remaining[0]
+        rest = remaining[1:]
+        # leave i unpaired
+        recurse(rest, pairs, cost + max_deflection)
+        for j in rest:
+            if deflection[i, j] <= max_deflection:
+                pairs.append((i, j))
+                recurse(tuple(x for x in rest if x != j), pairs, cost + deflection[i, j])
+                pairs.pop()
+
+    if n <= 8:
+        recurse(tuple(range(n)), [], 0.0)
+    else:  # pathological: greedy
+        order = sorted((deflection[i, j], i, j) for i in range(n) for j in range(i + 1, n))
+        used, pairs, cost = set(), [], 0.0
+        for d, i, j in order:
+            if d <= max_deflection and i not in used and j not in used:
+                used.update((i, j))
+                pairs.append((i, j))
+                cost += d
+        cost += (n - 2 * len(pairs)) * max_deflection
+        results.append((cost, pairs))
+    baseline = (n % 2) * max_deflection
+    results = [(c - baseline, p) for c, p in results]
+    results.sort(key=lambda item: item[0])
+    return results
+
+
+@dataclass
+class _Strand:
+    steps: list  # (edge index, reversed?) in order
+    nodes: list  # node sequence, len(steps) + 1
+    closed: bool = False
+
+    def points(self, graph: SkeletonGraph) -> np.ndarray:
+        parts = []
+        for k, rev in self.steps:
+            p = graph.edges[k].points
+            p = p[::-1] if rev else p
+            parts.append(p if not parts else p[1:])
+        return np.vstack(parts)
+
+
+def _pair_all(graph: SkeletonGraph, max_deflection: float, min_margin: float):
+    """Pair the branches at every junction; returns (partner map, margins)."""
+    partner = {}
+    margins = {}
+    for node, kind in enumerate(graph.kinds):
+        if kind != "junction":
+            continue
+        ends = _edge_ends_at(graph, node)
+        if len(ends) < 2:
+            continue
+        dirs = [_outward(graph, k, end) for k, end in ends]
+        options = _best_pairings(dirs, max_deflection)
+        best_cost, best_pairs = options[0]
+        margin = options[1][0] - best_cost if len(options) > 1 else math.inf
+        margins[node] = margin
+        for i, j in best_pairs:
+            partner[ends[i]] = ends[j]
+            partner[ends[j]] = ends[i]
+    return partner, margins
+
+
+def _follow(graph: SkeletonGraph, partner: dict, k: int, rev: bool, used: set) -> _Strand:
+    """Follow pairings from edge ``k`` (traversed reversed or not) onwards."""
+    e = graph.edges[k]
+    start_node = e.b if rev else e.a
+    steps, nodes = [], [start_node]
+    while True:
+        used.add(k)
+        steps.append((k, rev))
+        e = graph.edges[k]
+        node = e.a if rev else e.b
+        nodes.append(node)
+        arriving_end = (k, 0) if rev else (k, 1)
+        nxt = partner.get(arriving_end)
+        if nxt is None:
+            return _Strand(steps, nodes)
+        k2, end2 = nxt
+        if k2 in used:
+            return _Strand(steps, nodes, closed=(k2 == steps[0][0]))
+        k, rev = k2, end2 == 1
+
+
+def _strands(graph: SkeletonGraph, partner: dict) -> list:
+    """Decompose the graph into strands following the pairings."""
+    used: set = set()
+    strands = []
+    # start from free ends (tips, or unpaired branches at junctions)
+    for k, e in enumerate(graph.edges):
+        for end in (0, 1):
+            if k in used:
+                break
+            if (k, end) not in partner and not (e.a == e.b and graph.kinds[e.a] == "ring"):
+                strands.append(_follow(graph, partner, k, rev=(end == 1), used=used))
+    for k, e in enumerate(graph.edges):  # closed circuits
+        if k not in used:
+            s = _follow(graph, partner, k, rev=False, used=used)
+            s.closed = True
+            strands.append(s)
+    return strands
+
+
+def _strand_length(graph: SkeletonGraph, strand: _Strand) -> float:
+    return float(sum(graph.edges[k].length for k, _ in strand.steps))
+
+
+def _trails(graph: SkeletonGraph, max_trails: int) -> list:
+    """Edge-simple trails between tips (each edge at most once), as _Strands."""
+    adjacency: dict = {}
+    for k, e in enumerate(graph.edges):
+        adjacency.setdefault(e.a, []).append((k, False))
+        if e.b != e.a:
+            adjacency.setdefault(e.b, []).append((k, True))
+        else:
+            adjacency[e.a].append((k, True))
+    tips = [i for i, kind in enumerate(graph.kinds) if kind == "tip"]
+    found = []
+
+    def dfs(node, steps, nodes, used):
+        if len(found) >= max_trails:
+            return
+        extended = False
+        for k, rev in adjacency.get(node, []):
+            if k in used:
+                continue
+            e = graph.edges[k]
+            nxt = e.a if rev else e.b
+            used.add(k)
+            steps.append((k, rev))
+            nodes.append(nxt)
+            dfs(nxt, steps, nodes, used)
+            nodes.pop()
+            steps.pop()
+            used.discard(k)
+            extended = True
+        if steps and (graph.kinds[node] == "tip" or not extended):
+            found.append(_Strand(list(steps), list(nodes)))
+
+    for t in tips:
+        dfs(t, [], [t], set())
+    return found
+
+
+def _mean_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric mean nearest-point distance between two point sets (px)."""
+    a = a[:: max(1, len(a) // 60)]
+    b = b[:: max(1, len(b) // 60)]
+    d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+    return 0.5 * (d.min(axis=1).mean() + d.min(axis=0).mean())
+
+
+@dataclass
+class PathChoice:
+    """Result of :func:`resolve_path`."""
+
+    points: np.ndarray | None
+    status: str
+    info: dict
+
+
+def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | None = None,
+                 end_allowance_px: float = 4.0) -> PathChoice:
+    """Choose the filament's ordered skeleton path through the graph.
+
+    Parameters
+    ----------
+    graph : SkeletonGraph
+        A pruned graph of one object.
+    params : CenterlineParams
+    prior : Prior, optional
+        Previous centreline and length: trails are then scored by length
+        match and closeness to it.
+    end_allowance_px : float
+        What the skeleton misses of the true length at its two ends together
+        (px), added to skeleton lengths before comparing them with the prior.
+
+    Returns
+    -------
+    PathChoice
+        ``points`` (skeleton path, px) with status ``"ok"``, or None with
+        ``"self_contact"``/``"ambiguous"``; ``info`` holds the junction count,
+        margins, crossings and the alternatives considered.
+    """
+    edges = graph.edges
+    junctions = [i for i, k in enumerate(graph.kinds) if k == "junction"]
+    info = {"n_junctions": len(junctions), "n_edges": len(edges)}
+    if not edges:
+        return PathChoice(None, "too_small", info)
+    if len(edges) == 1 and edges[0].a == edges[0].b:
+        info["loop"] = True
+        info["best_guess_rc"] = edges[0].points
+        return PathChoice(None, "self_contact", info)
+    if len(edges) == 1:
+        return PathChoice(edges[0].points, "ok", info)
+
+    max_defl = math.radians(params.max_deflection_deg)
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    partner, margins = _pair_all(graph, max_defl, min_margin)
+    strands = _strands(graph, partner)
+    lengths = [_strand_length(graph, s) for s in strands]
+    info["junction_margins_deg"] = [round(math.degrees(m), 1) if math.isfinite(m) else None
+                                    for m in margins.values()]
+
+    if prior is not None:
+        main, prior_info = _best_trail_for_prior(graph, strands, params, prior, end_allowance_px,
+                                                 partner, margins)
+        info.update(prior_info)
+        if main is None:
+            return PathChoice(None, "ambiguous", info)
+    else:
+        order = np.argsort(lengths)[::-1]
+        main = strands[order[0]]
+        info["n_strands"] = len(strands)
+        info["strand_lengths_px"] = [round(lengths[i], 1) for i in order[:5]]
+        if len(lengths) > 1 and lengths[order[1]] > 0.75 * lengths[order[0]]:
+            # Two strands of similar length: which one is "the" filament is a
+            # tracking question, but their crossing is resolved; note it.
+            info["crossing_object_px"] = round(lengths[order[1]], 1)
+    explained_end = False
+    if prior is not None:
+        # The prior as the model of the shape: a trail that ends on its own
+        # junction (a '9', a 'P': the end lies against the body) is the
+        # filament when it has the prior's length (within
+        # ``prior_end_contact_tolerance``, the end allowance included) and
+        # runs where the prior ran (mean distance under 3 px): the prior
+        # says where the end is.
+        pts = main.points(graph)
+        length = _strand_length(graph, main) + end_allowance_px
+        rel = (length - prior.length_px) / prior.length_px
+        dist = _mean_distance(pts, np.asarray(prior.points_rc, dtype=float))
+        info["trail_vs_prior"] = (round(rel, 4), round(dist, 2))
+        explained_end = abs(rel) <= params.prior_end_contact_tolerance and dist <= 3.0
+    return _judge_trail(graph, main, margins, params, info, prior_resolved=prior is not None and
+                        info.get("prior_cost_margin") is not None
+                        and info["prior_cost_margin"] >= params.min_prior_cost_margin,
+                        end_explained=explained_end)
+
+
+def _trail_key(trail: _Strand) -> tuple:
+    """The same trail found from either end gets the same key (the two ways
+    round a loop, which use the same edges in opposite orders, do not)."""
+    forward = tuple(trail.steps)
+    backward = tuple((k, not rev) for k, rev in reversed(trail.steps))
+    return min(forward, backward)
+
+
+def _passage_deflections(graph: SkeletonGraph, strand: _Strand) -> list:
+    """Deflection (rad) of a strand at each junction it passes through."""
+    out = []
+    for (k1, r1), (k2, r2) in zip(strand.steps[:-1], strand.steps[1:]):
+        d_in = _outward(graph, k1, 1 if not r1 else 0)
+        d_out = _outward(graph, k2, 0 if not r2 else 1)
+        out.append(math.acos(float(np.clip(-np.dot(d_in, d_out), -1.0, 1.0))))
+    return out
+
+
+def _against_pairing(graph: SkeletonGraph, strand: _Strand, partner: dict, margins: dict,
+                     min_margin: float) -> bool:
+    """Whether a strand passes a confidently paired junction other than as paired."""
+    for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
+        if margins.get(node, math.inf) < min_margin:
+            continue
+        arriving = (k1, 0) if r1 else (k1, 1)
+        leaving = (k2, 1) if r2 else (k2, 0)
+        if partner.get(arriving) != leaving:
+            return True
+    return False
+
+
+def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: CenterlineParams, prior: Prior,
+                          end_allowance_px: float, partner: dict, margins: dict):
+    """The trail that best explains the prior, and the margin to the next.
+
+    Every trail between tips (edges used at most once) and every open strand
+    of the pairing is a candidate, each found once (found from its two ends,
+    it is one candidate; the two ways round a loop are two). A candidate
+    that deflects by more than ``max_deflection_deg`` at a junction it passes
+    is not a filament (a filament does not turn a corner; that limit is what
+    pairs branches without a prior too) and is dropped, and so is one that
+    passes a junction against its pairing where the pairing is confident
+    (margin at least ``min_pairing_margin_deg``): the prior decides only
+    where the geometry does not. The rest are scored
+    by the relative length error against the prior, the mean distance to the
+    prior's centreline over its length (weight 0.5) and the turning at the
+    junctions over pi (weight 0.1); the margin between the best and the
+    second-best score is recorded (``prior_cost_margin``).
+    """
+    max_defl = math.radians(params.max_deflection_deg)
+    candidates, seen, n_cornered = [], set(), 0
+    for cand in _trails(graph, params.max_trails) + [s for s in strands if not s.closed]:
+        key = _trail_key(cand)
+        if key in seen:
+            continue
+        seen.add(key)
+        deflections = _passage_deflections(graph, cand)
+        if (deflections and max(deflections) > max_defl) or _against_pairing(
+                graph, cand, partner, margins, math.radians(params.min_pairing_margin_deg)):
+            n_cornered += 1
+            continue
+        candidates.append((cand, sum(deflections)))
+    info = {"n_candidates": len(candidates), "n_cornered_candidates": n_cornered}
+    if not candidates:
+        return None, info
+    prior_pts = np.asarray(prior.points_rc, dtype=float)
+    scored = []
+    for cand, turning in candidates:
+        pts = cand.points(graph)
+        length = _strand_length(graph, cand) + end_allowance_px
+        length_err = abs(length - prior.length_px) / prior.length_px
+        dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
+        scored.append((length_err + 0.5 * dist + 0.1 * turning / math.pi, len(scored)))
+    scored.sort()
+    best_cost, best = scored[0]
+    info["prior_cost"] = round(best_cost, 4)
+    info["prior_cost_margin"] = round(scored[1][0] - best_cost, 4) if len(scored) > 1 else math.inf
+    return candidates[best][0], info
+
+
+def _judge_trail(graph: SkeletonGraph, main: _Strand, margins: dict, params: CenterlineParams, info: dict,
+                 prior_resolved: bool = False, end_explained: bool = False) -> PathChoice:
+    """The rules a chosen trail must pass to be the filament, with or without a prior.
+
+    - a closed trail is a loop (``self_contact``);
+    - a junction it passes (or ends on) whose best pairing beats the next by
+      less than ``min_pairing_margin_deg`` is ``ambiguous``, unless a prior
+      chose the trail by at least ``min_prior_cost_margin`` over the next
+      candidate (the prior is the evidence that resolves it);
+    - a trail ending on a junction touches itself there if it passes that
+      junction elsewhere (``self_contact``, unless the prior explains it:
+      ``end_explained``), else something unexplained (``ambiguous``);
+    - every piece of skeleton left off the trail must reach a tip (another
+      object crossing or touching the filament, a side branch); a piece
+      between junctions or closed on itself is part of the filament that the
+      trail does not explain (``self_contact`` if it hangs on the trail,
+      else ``ambiguous``). Pieces shorter than ``spur_length_px`` are
+      ignored.
+
+    ``self_crossings`` counts the trail's passes through a junction it has
+    passed before (an alpha loop passes its crossing twice).
+    """
+    pts = main.points(graph)
+    passed = [n for n in main.nodes[1:-1] if graph.kinds[n] == "junction"]
+    info["self_crossings"] = len(passed) - len(set(passed))
+    if main.closed:
+        info["loop"] = True
+        info["best_guess_rc"] = pts
+        return PathChoice(None, "self_contact", info)
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    unsure = [n for n in set(passed) | {main.nodes[0], main.nodes[-1]}
+              if graph.kinds[n] == "junction" and margins.get(n, math.inf) < min_margin]
+    if unsure and not prior_resolved:
+        info["ambiguous_junctions"] = len(unsure)
+        info["best_guess_rc"] = pts
+        return PathChoice(None, "ambiguous", info)
+    ends_at_junction = [n for n in (main.nodes[0], main.nodes[-1]) if graph.kinds[n] == "junction"]
+    if ends_at_junction:
+        # The trail stops at a junction: a filament end touching another
+        # part of itself (a 'P' or '6') or a side branch we could not pair.
+        info["ends_at_junction"] = len(ends_at_junction)
+        info["best_guess_rc"] = pts
+        touches_self = any(n in main.nodes[1:-1] for n in ends_at_junction)
+        if not (touches_self and end_explained):
+            return PathChoice(None, "self_contact" if touches_self else "ambiguous", info)
+        info["end_on_body_from_prior"] = True
+        info.pop("best_guess_rc")
+    used = {k for k, _ in main.steps}
+    main_nodes = set(main.nodes)
+    for piece_edges, piece_nodes in _leftover_pieces(graph, used):
+        length = float(sum(graph.edges[k].length for k in piece_edges))
+        if length < params.spur_length_px:
+            continue
+        if any(graph.kinds[n] == "tip" for n in piece_nodes):
+            continue  # reaches a tip: another object crossing or touching, a side branch
+        info["unexplained_strand_px"] = round(length, 1)
+        info["best_guess_rc"] = pts
+        on_main = any(n in main_nodes for n in piece_nodes)
+        return PathChoice(None, "self_contact" if on_main else "ambiguous", info)
+    info["crossing_nodes"] = [np.asarray(graph.nodes[n]).tolist() for n in sorted(set(main.nodes))
+                              if graph.kinds[n] == "junction"]
+    # what the trail leaves to other objects (their light is not this filament's)
+    info["other_strands_rc"] = [graph.edges[k].points for k in range(len(graph.edges)) if k not in used]
+    return PathChoice(pts, "ok", info)
+
+
+def _leftover_pieces(graph: SkeletonGraph, used: set) -> list:
+    """Connected pieces of the edges not in ``used``: [(edge indices, node set)].
+
+    Two left-over edges belong to one piece when they share a node that is
+    not a tip.
+    """
+    rest = [k for k in range(len(graph.edges)) if k not in used]
+    parent = {k: k for k in rest}
+
+    def find(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    by_node: dict = {}
+    for k in rest:
+        e = graph.edges[k]
+        for n in {e.a, e.b}:
+            by_node.setdefault(n, []).append(k)
+    for n, ks in by_node.items():
+        for k in ks[1:]:
+            parent[find(k)] = find(ks[0])
+    groups: dict = {}
+    for k in rest:
+        groups.setdefault(find(k), []).append(k)
+    out = []
+    for ks in groups.values():
+        nodes = set()
+        for k in ks:
+            nodes.update((graph.edges[k].a, graph.edges[k].b))
+        out.append((ks, nodes))
+    return out
