@@ -33,8 +33,9 @@ most frequent track id, the worse of the two filaments); and the other
 statuses. The last line is the silent-error share over the whole benchmark
 (target below 1 %).
 
-Run: ``python benchmarks/bench_topology.py [--quick] [--frames N] [--only TEXT]``
-(``--quick``: 8 frames per class, about a minute; default 16).
+Run: ``python benchmarks/bench_topology.py [--quick] [--frames N] [--seed K] [--only TEXT]``
+(``--quick``: 8 frames per class, about a minute; default 16; ``--seed K`` other noise
+and placements).
 """
 
 from __future__ import annotations
@@ -192,11 +193,12 @@ def compare(frames: pd.DataFrame, centerlines: pd.DataFrame, truth) -> tuple[pd.
     return scored, pd.DataFrame(per_truth)
 
 
-def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path, verbose: bool = False) -> dict:
+def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path, verbose: bool = False,
+              overrides: dict | None = None) -> dict:
     stem = "".join(ch if ch.isalnum() else "_" for ch in name)
     path = workdir / f"{stem}.tif"
     _, truth = render_movie(frames_um, params, path, frame_interval_s=0.1)
-    result = process_movie(path, out=workdir / f"{stem}_out", quiet=True, overlay=False)
+    result = process_movie(path, out=workdir / f"{stem}_out", quiet=True, overlay=False, **(overrides or {}))
     scored, per_truth = compare(result.frames, result.centerlines, truth)
     if verbose and scored["silent"].any():
         print(f"{name}: silent errors\n{scored[scored['silent']].to_string()}")
@@ -239,19 +241,21 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="8 frames per class")
     ap.add_argument("--only", default=None, help="run only classes whose name contains this text")
     ap.add_argument("--snr", type=float, default=SNR)
+    ap.add_argument("--seed", type=int, default=0,
+                    help="added to the noise and placement seeds (0: the reference table)")
     ap.add_argument("--verbose", action="store_true", help="print every silent error")
     args = ap.parse_args(argv)
     n = 8 if args.quick else args.frames
     started = time.perf_counter()
-    params = render_params(snr=args.snr)
-    rng = np.random.default_rng(20240613)
+    params = render_params(seed=11 + args.seed, snr=args.snr)
+    rng = np.random.default_rng(20240613 + args.seed)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_topology_") as tmp:
         for name, frames_um in classes(n, image_center_um(params), rng).items():
             if args.only and args.only not in name:
                 continue
             rows.append(run_class(name, frames_um, params, Path(tmp), args.verbose))
-    print(f"peak SNR {args.snr:g}, {n} frames per class")
+    print(f"peak SNR {args.snr:g}, {n} frames per class, seed {args.seed}")
     print_table(rows)
     print(f"({time.perf_counter() - started:.0f} s)")
     return 0

@@ -39,13 +39,14 @@ NOT_YET = ["hairpin 0.45um", "hairpin 0.6um", "J hook", "end curl"]
 TWO_FILAMENTS = ["X 30deg", "X 60deg", "X 90deg", "T contact", "< contact"]
 
 
-def _run(n_frames: int, workdir: Path, names=None) -> dict:
-    params = bench_topology.render_params()
-    rng = np.random.default_rng(20240613)
+def _run(n_frames: int, workdir: Path, names=None, seed: int = 0, **overrides) -> dict:
+    """Rows of the benchmark's classes (``seed`` as its ``--seed``; overrides go to process_movie)."""
+    params = bench_topology.render_params(seed=11 + seed)
+    rng = np.random.default_rng(20240613 + seed)
     rows = {}
     for name, frames_um in bench_topology.classes(n_frames, image_center_um(params), rng).items():
         if names is None or name in names:
-            rows[name] = bench_topology.run_class(name, frames_um, params, workdir)
+            rows[name] = bench_topology.run_class(name, frames_um, params, workdir, overrides=overrides)
     return rows
 
 
@@ -122,3 +123,14 @@ def test_whole_benchmark(tmp_path):
     assert sum(r["n_bad_length"] for name, r in rows.items() if name != "< contact") == 0
     for name in RESOLVED:
         assert rows[name]["ok"] >= 0.9 and rows[name]["dL_med"] < 0.02 and rows[name]["score_med"] < 1.0
+
+
+def test_a_sharp_v_is_not_traced_round_its_corner(tmp_path):
+    # Two filaments whose ends meet at 20-40 deg: the mask merges the ends
+    # into one bright stem, which the skeleton prunes, and the trace turns
+    # round a smooth bend between the arms. At 12 frames and seed 1 three
+    # frames were reported ok so (a shape that is no filament); the merged
+    # ends' light beyond the turn (about the line's amplitude, where one
+    # filament's fold leaves 4 %) now refuses them.
+    r = _run(12, tmp_path, ["< contact"], seed=1)["< contact"]
+    assert r["n_silent"] == 0, r

@@ -12,7 +12,7 @@ from ..shape import arclength, contour_length, curvature
 from .graph import prune_graph, skeleton_graph
 from .params import CenterlineParams, Detection, Prior
 from .paths import resolve_path
-from .refine import _runs, _smooth_resample, _uniform, refine_centerline, smooth_points
+from .refine import _remap, _runs, _smooth_resample, _uniform, refine_centerline, smooth_points
 
 
 def _match_priors(labels: np.ndarray, priors: list, radius: float, min_overlap: float) -> dict:
@@ -258,11 +258,58 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         if unexplained > params.max_unexplained_ridge_px:
             diag["best_guess_rc"] = points
             return None, "self_contact" if beside else "ambiguous", float(skeleton_length), diag
+    beyond = light_beyond_bends(signal, points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    amplitude = rinfo.get("amplitude", float("nan"))
+    if math.isfinite(beyond) and math.isfinite(amplitude) and amplitude > 0:
+        diag["light_beyond_bend"] = round(beyond / amplitude, 2)
+        if params.max_light_beyond_bend > 0 and beyond > params.max_light_beyond_bend * amplitude:
+            # a round turn the trace makes between two filaments whose ends
+            # meet (the "<"): their merged ends go on beyond the turn
+            diag["corner"] = True
+            diag["best_guess_rc"] = points
+            return None, "ambiguous", float(skeleton_length), diag
     sigma_fit = rinfo.get("psf_sigma_px", float("nan"))
     if (not rinfo.get("snr", 0.0) >= params.min_snr) or (
             math.isfinite(sigma_fit) and sigma_fit > params.max_profile_sigma_px):
         status = "out_of_focus"
     return points, status, float(skeleton_length), diag
+
+
+def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float) -> float:
+    """Brightest light just outside the centreline's tight bends (signal units).
+
+    At every point of a bend tighter than ``4 sigma`` in radius (0.54 um
+    for a 1.3 px PSF; every fold of the benchmarks' hairpins, and the round
+    turn a trace makes between two filaments meeting in a "<"), at least
+    ``3 sigma + 3`` px from either end, the raw signal is averaged over
+    ``2.5-4 sigma`` outwards along the normal, away from the centre of
+    curvature. Outside a fold of one filament nothing of it lies nearer
+    than the fold itself (the outside of a bend is convex), so a blurred
+    line leaves there at most ``exp(-2.5^2 / 2) = 4 %`` of its amplitude;
+    the merged ends of two filaments meeting in a "<" go on beyond the
+    turn with about twice the amplitude. NaN without a tight bend.
+    """
+    pts = np.asarray(points, dtype=float)
+    if not math.isfinite(psf_sigma) or psf_sigma <= 0:
+        psf_sigma = 1.5
+    if len(pts) < 9:
+        return float("nan")
+    s = arclength(pts)
+    _, kappa = curvature(pts)
+    k_vertex = np.zeros(len(pts))
+    k_vertex[1:-1] = 0.5 * (np.abs(kappa[:-1]) + np.abs(kappa[1:]))
+    end_zone = 3.0 * psf_sigma + 3.0
+    h = 3
+    idx = np.arange(h, len(pts) - h)
+    idx = idx[(k_vertex[idx] * 4.0 * psf_sigma > 1.0) & (s[idx] > end_zone) & (s[idx] < s[-1] - end_zone)]
+    if not len(idx):
+        return float("nan")
+    inward = 0.5 * (pts[idx - h] + pts[idx + h]) - pts[idx]
+    outward = -inward / np.maximum(np.hypot(inward[:, 0], inward[:, 1]), 1e-9)[:, None]
+    d = np.linspace(2.5, 4.0, 4) * psf_sigma
+    rows = pts[idx, 0][:, None] + d[None, :] * outward[:, 0][:, None]
+    cols = pts[idx, 1][:, None] + d[None, :] * outward[:, 1][:, None]
+    return float(np.max(_remap(np.asarray(signal, dtype=np.float32), rows, cols).mean(axis=1)))
 
 
 def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:

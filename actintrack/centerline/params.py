@@ -117,6 +117,14 @@ class CenterlineParams:
         peaks at about 1.2/R (0.33/px for R = 3.9 px), that of a "<" of
         20-40 deg at 0.7/px. 1.6 px is 0.165 um at 0.103 um/px; 0 turns the
         check off.
+    max_light_beyond_bend : float
+        Light just outside a tight bend (see :func:`light_beyond_bends`), as
+        a fraction of the fitted line amplitude, above which the bend is a
+        turn between two filaments whose ends meet there (``ambiguous``).
+        One filament's blurred line leaves at most 4 % there; the merged
+        ends of a "<" about 100-200 %; 0.35 lies well between, 7 noise
+        sigmas of the 4-sample mean above a line's own light at SNR 10;
+        0 turns the check off.
     max_unexplained_ridge_px : float
         Ridge light the centreline does not explain (px of line points, see
         :func:`unexplained_ridge`) above this makes the object
@@ -175,6 +183,7 @@ class CenterlineParams:
     max_unexplained_ridge_px: float = 6.0
     prior_end_contact_tolerance: float = 0.05
     min_bend_radius_px: float = 1.6
+    max_light_beyond_bend: float = 0.35
     ridge_explain_px: float = 1.5
     ridge_sigma_px: float = 1.0
     ridge_high_snr: float = 6.0
