@@ -134,3 +134,14 @@ def test_a_sharp_v_is_not_traced_round_its_corner(tmp_path):
     # filament's fold leaves 4 %) now refuses them.
     r = _run(12, tmp_path, ["< contact"], seed=1)["< contact"]
     assert r["n_silent"] == 0, r
+
+
+def test_a_shallow_crossing_does_not_bend_the_filament(tmp_path):
+    # A 6 um filament crossing a 9 um one at 30 deg, its end lying on the
+    # other: beyond the junction the two lines stay within the PSF, their
+    # summed profiles pull the fitted centre between them and the straight
+    # filament came out ok with a kink (E 2.8 instead of 0, at 16 frames and
+    # seed 2; 2 such frames at 20 frames, seed 0). The doubled stretch that
+    # reaches the crossing now gets no weight, like the crossing itself.
+    r = _run(16, tmp_path, ["X 30deg"], seed=2)["X 30deg"]
+    assert r["n_ok_rows"] >= 8 and r["n_silent"] == 0, r

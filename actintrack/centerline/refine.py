@@ -595,7 +595,17 @@ def refine_centerline(signal: np.ndarray, path_rc: np.ndarray, noise_sigma: floa
             sig = np.maximum(sig, 0.5 * _median_of(sig[finite]))
         if exclude.size:
             d = np.min(np.hypot(z[:, None, 0] - exclude[None, :, 0], z[:, None, 1] - exclude[None, :, 1]), axis=1)
-            sig = np.where(d < 2.5 * psf + 1.0, 1e3, sig)
+            near_crossing = d < 2.5 * psf + 1.0
+            # A doubled stretch reaching a crossing is the other strand
+            # still lying within the PSF beyond the junction (a shallow
+            # crossing, the partner's end lying on the filament): its
+            # profiles are the sum of two lines and their fitted centre lies
+            # between them. It gets no weight either; the smoothing bridges
+            # it (its null space holds straight lines and arcs).
+            for a, b in _runs(doubled):
+                if near_crossing[max(a - 1, 0):b + 1].any():
+                    near_crossing[max(a - 1, 0):b + 1] = True
+            sig = np.where(near_crossing, 1e3, sig)
         # Long bright stretches mean two strands on top of each other (the
         # caller turns that into self_contact). Short ones are left alone: a
         # tight fold is brighter at its apex, and down-weighting it would
