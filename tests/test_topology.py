@@ -145,3 +145,12 @@ def test_a_shallow_crossing_does_not_bend_the_filament(tmp_path):
     # reaches the crossing now gets no weight, like the crossing itself.
     r = _run(16, tmp_path, ["X 30deg"], seed=2)["X 30deg"]
     assert r["n_ok_rows"] >= 8 and r["n_silent"] == 0, r
+
+
+def test_a_trace_does_not_run_into_the_background(tmp_path):
+    # A 0.6 um hairpin folded near its end (20 frames, seed 0, frame 18):
+    # the trace missed the hook and its end ran on 2 um into the dark, ok
+    # with E 35 off and the length right only by chance. No stretch of an
+    # ok centreline may lie where the frame holds no line.
+    r = _run(20, tmp_path, ["hairpin 0.6um"], seed=0)["hairpin 0.6um"]
+    assert r["n_silent"] == 0, r

@@ -12,7 +12,8 @@ from ..shape import arclength, contour_length, curvature
 from .graph import prune_graph, skeleton_graph
 from .params import CenterlineParams, Detection, Prior
 from .paths import resolve_path
-from .refine import _remap, _runs, _smooth_resample, _uniform, refine_centerline, smooth_points
+from .refine import (_remap, _running_median, _runs, _smooth_resample, _uniform, refine_centerline,
+                     smooth_points)
 
 
 def _match_priors(labels: np.ndarray, priors: list, radius: float, min_overlap: float) -> dict:
@@ -258,6 +259,14 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         if unexplained > params.max_unexplained_ridge_px:
             diag["best_guess_rc"] = points
             return None, "self_contact" if beside else "ambiguous", float(skeleton_length), diag
+    dark = dark_stretch(signal, points, rinfo.get("amplitude", float("nan")),
+                        rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    diag["dark_stretch_px"] = round(dark, 1)
+    if params.max_dark_stretch_px > 0 and dark > params.max_dark_stretch_px:
+        # the trace runs where there is no filament (an end extended past
+        # a hook it did not follow into the background)
+        diag["best_guess_rc"] = points
+        return None, "ambiguous", float(skeleton_length), diag
     beyond = light_beyond_bends(signal, points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
     amplitude = rinfo.get("amplitude", float("nan"))
     if math.isfinite(beyond) and math.isfinite(amplitude) and amplitude > 0:
@@ -273,6 +282,43 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
             math.isfinite(sigma_fit) and sigma_fit > params.max_profile_sigma_px):
         status = "out_of_focus"
     return points, status, float(skeleton_length), diag
+
+
+def dark_stretch(signal: np.ndarray, points: np.ndarray, amplitude: float, psf_sigma: float) -> float:
+    """Longest stretch of a centreline (px) that runs where the frame holds no line.
+
+    The raw signal is read on the centreline and 1 px either side along the
+    normal (weights 1/4, 1/2, 1/4; a line centred there gives 0.87 of its
+    amplitude for a 1.3 px PSF) and median-filtered over 5 points; a
+    stretch where that falls below 0.3 of the fitted amplitude
+    (``amplitude``) has no filament under it. At SNR 2 (the lowest the
+    stage accepts) the filtered noise is about 0.15 of the amplitude, so a
+    line's own points stay above 0.3 by about 4 sigma. The last
+    ``2 sigma + 1`` px at each end (where an end fit's half-maximum lies)
+    are not read. 0 when nothing is dark (or without an amplitude).
+    """
+    pts = np.asarray(points, dtype=float)
+    if not (math.isfinite(amplitude) and amplitude > 0) or len(pts) < 7:
+        return 0.0
+    if not math.isfinite(psf_sigma) or psf_sigma <= 0:
+        psf_sigma = 1.5
+    s = arclength(pts)
+    inner = (s > 2.0 * psf_sigma + 1.0) & (s < s[-1] - 2.0 * psf_sigma - 1.0)
+    if not inner.any():
+        return 0.0
+    t = np.gradient(pts, axis=0)
+    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12)[:, None]
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    img = np.asarray(signal, dtype=np.float32)
+    value = 0.5 * _remap(img, pts[:, 0], pts[:, 1])
+    for side in (-1.0, 1.0):
+        q = pts + side * nrm
+        value += 0.25 * _remap(img, q[:, 0], q[:, 1])
+    dark = (_running_median(value, 5) < 0.3 * amplitude) & inner
+    longest = 0.0
+    for a, b in _runs(dark):
+        longest = max(longest, float(s[b - 1] - s[a]) + float(np.median(np.diff(s))))
+    return longest
 
 
 def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float) -> float:

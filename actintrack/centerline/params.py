@@ -125,6 +125,12 @@ class CenterlineParams:
         ends of a "<" about 100-200 %; 0.35 lies well between, 7 noise
         sigmas of the 4-sample mean above a line's own light at SNR 10;
         0 turns the check off.
+    max_dark_stretch_px : float
+        A refined centreline running longer than this (px) where the frame
+        holds no line (see :func:`dark_stretch`) is not the filament's:
+        ``ambiguous``. 3 px: longer than the 5-point median filter lets a
+        noise dip through, shorter than any invented stretch that changes
+        a length or energy measurably; 0 turns the check off.
     max_unexplained_ridge_px : float
         Ridge light the centreline does not explain (px of line points, see
         :func:`unexplained_ridge`) above this makes the object
@@ -184,6 +190,7 @@ class CenterlineParams:
     prior_end_contact_tolerance: float = 0.05
     min_bend_radius_px: float = 1.6
     max_light_beyond_bend: float = 0.35
+    max_dark_stretch_px: float = 3.0
     ridge_explain_px: float = 1.5
     ridge_sigma_px: float = 1.0
     ridge_high_snr: float = 6.0
