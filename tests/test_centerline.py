@@ -448,3 +448,31 @@ def test_real_files_run(name, index, expected):
     for d in dets:
         if d.points_rc is not None:
             assert np.all(np.isfinite(d.points_rc))
+
+
+@pytest.mark.parametrize("angle_deg", [60, 90])
+def test_an_x_crossing_is_two_filaments(angle_deg):
+    # A 6 um filament lying across a 9 um one: one object, two filaments.
+    # Each is traced straight through the junction (its branches paired by
+    # tangent continuity) and reported as its own ok detection of that
+    # object, with its own length (within the 2 % target) and centre.
+    rng = np.random.default_rng(21 + angle_deg)
+    params = _params()
+    for _ in range(3):
+        a0 = rng.uniform(0, np.pi)
+        long_um = syn.straight_rod(9.0, a0)
+        short_um = syn.straight_rod(6.0, a0 + math.radians(angle_deg), center_um=(0.5 * math.cos(a0),
+                                                                                0.5 * math.sin(a0)))
+        centre = render.image_center_um(params) + rng.uniform(-0.5, 0.5, 2)
+        truths = [long_um + centre, short_um + centre]
+        img = render.render_frame(truths, params, rng)
+        dets = [d for d in detect_filaments(img) if d.status == "ok"]
+        assert len(dets) == 2 and dets[0].label == dets[1].label, [(d.label, d.status) for d in dets]
+        for truth in truths:
+            truth_px = coords.um_to_px(truth, params.pixel_size_um, params.ny)
+            dist = [np.mean(np.min(np.hypot(d.points_rc[:, None, 0] - truth_px[None, :, 0],
+                                             d.points_rc[:, None, 1] - truth_px[None, :, 1]), axis=1))
+                    for d in dets]
+            det = dets[int(np.argmin(dist))]
+            assert min(dist) < 1.0
+            assert _errors(truth, det, params)["L"] < 0.02

@@ -154,3 +154,12 @@ def test_a_trace_does_not_run_into_the_background(tmp_path):
     # ok centreline may lie where the frame holds no line.
     r = _run(20, tmp_path, ["hairpin 0.6um"], seed=0)["hairpin 0.6um"]
     assert r["n_silent"] == 0, r
+
+
+def test_a_partner_ending_on_a_shallow_crossing_does_not_bend_the_filament(tmp_path):
+    # At 30 deg the crossing filament's end lies along the other beyond the
+    # junction, where its skeleton branch has stopped (16 frames, seed 1:
+    # two frames ok with E 0.7 and 4.3 instead of 0). Its light is expected
+    # along the branch's end tangent, and those points get no weight.
+    r = _run(16, tmp_path, ["X 30deg"], seed=1)["X 30deg"]
+    assert r["n_ok_rows"] >= 8 and r["n_silent"] == 0, r

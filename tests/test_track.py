@@ -296,3 +296,28 @@ def test_priors_follow_the_track_and_prior_index_links():
     # A far detection (40 px away, no overlap) is linked when it used the prior.
     obs = tracker.update(3, [rod((50, 100), 40, prior_index=0)])
     assert obs[0].track_id == 0
+
+
+def test_crossing_partners_of_one_object_keep_their_own_tracks():
+    # The centreline stage reports each filament of an X as its own
+    # detection of the same object (same label, mask and box), each with its
+    # own centreline, centre and prior. Both stay ok under their own ids
+    # through the crossing: neither is "merged" into the other.
+    a = lambda: rod((50, 50), 60)
+    frames = [[a(), rod((80, 50), 20, angle_deg=90)], [a(), rod((70, 50), 20, angle_deg=90)]]
+    for k in range(5):
+        b = rod((62 - 5 * k, 50), 20, angle_deg=90)
+        both = union(a(), b, status="ok")
+        pa, pb = a(), b
+        for det, prior in ((pa, 0), (pb, 1)):
+            det.mask, det.bbox, det.area_px, det.prior_index = both.mask, both.bbox, both.area_px, prior
+        frames.append([pa, pb])
+    frames += [[a(), rod((30, 50), 20, angle_deg=90)]]
+    tracker, obs = run_tracker(frames, TrackParams(max_gap_frames=3))
+    assert len(tracker.tracks) == 2
+    long_id, short_id = obs[0].track_id, obs[1].track_id
+    by = {(o.frame, o.track_id): o for o in obs}
+    expected_short = {frame: (62.0 - 5 * (frame - 2), 50.0) for frame in range(2, 7)} | {7: (30.0, 50.0)}
+    for frame, com in expected_short.items():
+        assert by[(frame, long_id)].status == "ok" and by[(frame, short_id)].status == "ok"
+        assert by[(frame, long_id)].com_rc == (50.0, 50.0) and by[(frame, short_id)].com_rc == com

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from ..segment import Segmentation, SegmentParams, as_float_image, segment_frame, subtract_images
-from ..shape import arclength, contour_length, curvature
+from ..shape import arclength, center_of_mass, contour_length, curvature
 from .graph import prune_graph, skeleton_graph
 from .params import CenterlineParams, Detection, Prior
 from .paths import resolve_path
@@ -183,24 +183,47 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         return None, "too_small", float(skeleton_length), diag
     if choice.points is None:
         return None, choice.status, float(skeleton_length), diag
-    path = choice.points
+    for partner in diag.get("partners", ()):
+        partner["pruned"] = graph.pruned
+    return trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
+                      skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
+                      threshold, blur_sigma_px)
+
+
+def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, other_strands: list,
+               skeleton_length: float, diag: dict, noise_sigma: float, params: CenterlineParams, offset_rc,
+               mask_crop: np.ndarray | None = None, smoothed_crop: np.ndarray | None = None,
+               threshold: float = float("nan"), blur_sigma_px: float = 1.0):
+    """Refined centreline of one chosen skeleton path, and the rules it must pass.
+
+    Parameters as in :func:`trace_object`, and ``path`` (the skeleton path,
+    px), ``crossing_nodes`` (junctions on it, px), ``pruned`` (the graph's
+    pruned branches: (position, length)), ``other_strands`` (skeleton
+    pieces whose light is another filament's), ``skeleton_length`` (px) and
+    ``diag`` (filled in). The same rules judge the filament the object's
+    graph chose and each crossing partner (:func:`trace_object`).
+
+    Returns
+    -------
+    (points_rc or None, status, skeleton_length_px, diagnostics)
+    """
     path, hooks = trim_end_hooks(path, params.end_hook_px, params.end_hook_deg)
     if hooks:
         diag["end_hooks_trimmed_px"] = hooks
-    exclude = [np.asarray(p, dtype=float) for p in choice.info.get("crossing_nodes", ())]
+    exclude = [np.asarray(p, dtype=float) for p in crossing_nodes]
     # A pruned side branch of some length marks something touching the
     # filament there (the stubs of a short piece of debris crossing it);
     # its light would pull the profile fits. End forks (near a tip) are the
     # skeleton's own artefact and are left alone.
     s_path = arclength(path)
-    for position, length in graph.pruned:
+    for position, length in pruned:
         if length < params.side_branch_px:
             continue
         k = int(np.argmin(np.hypot(path[:, 0] - position[0], path[:, 1] - position[1])))
         if min(s_path[k], s_path[-1] - s_path[k]) > params.spur_length_px:
             exclude.append(position)
-    if len(exclude) > len(choice.info.get("crossing_nodes", ())):
-        diag["side_branches"] = len(exclude) - len(choice.info.get("crossing_nodes", ()))
+    if len(exclude) > len(crossing_nodes):
+        diag["side_branches"] = len(exclude) - len(crossing_nodes)
     if mask_crop is not None and smoothed_crop is not None and math.isfinite(threshold):
         psf_guess = params.psf_sigma_px or 1.5
         sigma_eff = math.sqrt(psf_guess**2 + blur_sigma_px**2)
@@ -229,6 +252,7 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     # profiles hold its light too: those points get no weight, not only
     # the ones next to the junction.
     near_others = [p for strand in other_strands for p in np.asarray(strand, dtype=float)[::2]]
+    near_others += _beyond_junctions(other_strands, crossing_nodes)
     points, rinfo = refine_centerline(signal, path, noise_sigma, params, exclude_rc=exclude + near_others)
     diag.update(rinfo)
     if points is None:
@@ -271,7 +295,14 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     amplitude = rinfo.get("amplitude", float("nan"))
     if math.isfinite(beyond) and math.isfinite(amplitude) and amplitude > 0:
         diag["light_beyond_bend"] = round(beyond / amplitude, 2)
-        if params.max_light_beyond_bend > 0 and beyond > params.max_light_beyond_bend * amplitude:
+        # and well above the noise: the mean of 4 interpolated samples 0.5
+        # sigma apart holds about two independent pixels (sigma noise /
+        # sqrt 2), and the largest of a few dozen such means reaches about
+        # 2.5 of their sigmas by noise alone; 2.5 noise sigmas are 3.5 of
+        # them (at SNR 4 a real microtubule's bends read up to 0.54 of the
+        # amplitude by noise; at SNR 10 the fraction above decides)
+        level = max(params.max_light_beyond_bend * amplitude, 2.5 * noise_sigma)
+        if params.max_light_beyond_bend > 0 and beyond > level:
             # a round turn the trace makes between two filaments whose ends
             # meet (the "<"): their merged ends go on beyond the turn
             diag["corner"] = True
@@ -282,6 +313,38 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
             math.isfinite(sigma_fit) and sigma_fit > params.max_profile_sigma_px):
         status = "out_of_focus"
     return points, status, float(skeleton_length), diag
+
+
+def _beyond_junctions(strands: list, nodes, reach_px: float = 15.0) -> list:
+    """Where strands that stop at a junction would go on beyond it (px points).
+
+    A skeleton branch ends at the junction, but its filament may go on
+    beyond it inside the band the mask merged (a shallow crossing: the two
+    lines stay within the PSF for ``(2.5 sigma + 1) / sin(angle)`` px, 8 px
+    at 30 deg), or it may stop there (a T). Either way its light may lie
+    along its end tangent up to ``reach_px`` (15 px, 1.5 um) on: those
+    points join the other strands, so that the path's profiles near them
+    get no weight (the smoothing bridges them). Strands ending elsewhere
+    add nothing.
+    """
+    nodes = np.asarray(nodes, dtype=float).reshape(-1, 2)
+    if not len(nodes):
+        return []
+    out = []
+    steps = np.arange(1.0, reach_px + 0.5, 1.0)[:, None]
+    for strand in strands:
+        s = np.asarray(strand, dtype=float)
+        if len(s) < 4:
+            continue
+        for end, inner in ((s[0], s[min(5, len(s) - 1)]), (s[-1], s[max(len(s) - 6, 0)])):
+            if np.min(np.hypot(nodes[:, 0] - end[0], nodes[:, 1] - end[1])) > 3.0:
+                continue
+            direction = end - inner
+            norm = math.hypot(direction[0], direction[1])
+            if norm < 1e-9:
+                continue
+            out.extend(end + steps * (direction / norm))
+    return out
 
 
 def dark_stretch(signal: np.ndarray, points: np.ndarray, amplitude: float, psf_sigma: float) -> float:
@@ -333,7 +396,8 @@ def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float)
     than the fold itself (the outside of a bend is convex), so a blurred
     line leaves there at most ``exp(-2.5^2 / 2) = 4 %`` of its amplitude;
     the merged ends of two filaments meeting in a "<" go on beyond the
-    turn with about twice the amplitude. NaN without a tight bend.
+    turn with about twice the amplitude. Returns the largest of those
+    means; NaN without a tight bend.
     """
     pts = np.asarray(points, dtype=float)
     if not math.isfinite(psf_sigma) or psf_sigma <= 0:
@@ -590,17 +654,109 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 diag["best_guess_rc"] = points
                 status = "self_contact" if rel < 0 else "ambiguous"
                 points = None
-        if diag.get("left_image"):
-            touches = True
-        if touches and status not in ("too_small",):
-            if status in ("ambiguous", "self_contact"):
-                diag["unresolved"] = status
-            status = "touches_border"
-        detections.append(Detection(
-            label=lab, points_rc=points, status=status, com_rc=com, area_px=area,
-            bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
-            touches_border=touches, prior_index=match[0] if match else None, diagnostics=diag))
+        partners = diag.pop("partners", [])
+        own = [(points, status, skel_len, diag, match[0] if match else None, prior)]
+        taken = {match[0]} if match else set()
+        for spec in partners:
+            # each crossing partner: its own trace, judged by the same rules,
+            # with the prior that runs along it (not the one the object's
+            # chosen filament took)
+            p_index = _prior_along(spec["points"], priors or [], taken, params.prior_match_radius_px)
+            p_prior = priors[p_index] if p_index is not None else None
+            if p_index is not None:
+                taken.add(p_index)
+            p_diag: dict = {"crossing_partner": True}
+            # the filaments traced already explain their light by their
+            # refined centrelines (the skeleton's edges stop short of the
+            # junction)
+            traced = [q if q is not None else d.get("best_guess_rc") for q, _, _, d, _, _ in own]
+            p_points, p_status, p_len, p_diag = trace_path(
+                signal, spec["points"], spec["crossing_nodes"], spec["pruned"],
+                spec["other_strands_rc"] + [q for q in traced if q is not None],
+                contour_length(spec["points"]), p_diag, segmentation.noise_sigma, params, (r0, c0),
+                mask_crop=mask, smoothed_crop=segmentation.smoothed[r0:r1, c0:c1],
+                threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
+            own.append((p_points, p_status, p_len, p_diag, p_index, p_prior))
+        for c_index in (match[2] if match else ()):
+            # another known filament in this object that no trace has taken
+            # (the object's chosen one failed, or this one touches it in a
+            # T): its own trail through the graph, chosen by its prior
+            if c_index in taken:
+                continue
+            taken.add(c_index)
+            c_prior = priors[c_index]
+            c_points, c_status, c_len, c_diag = trace_object(
+                signal, skel, (r0, c0), area, segmentation.noise_sigma, params, c_prior,
+                mask_crop=mask, smoothed_crop=segmentation.smoothed[r0:r1, c0:c1],
+                threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
+            c_diag.pop("partners", None)
+            if c_points is not None and any(
+                    q is not None and _mean_distance_px(c_points, q) < 2.0 for q, *_ in own):
+                continue  # the same filament as one traced already
+            own.append((c_points, c_status, c_len, c_diag, c_index, c_prior))
+            partners.append({"points": c_diag.get("best_guess_rc", c_points)})
+        for k, (points, status, skel_len, diag, prior_index, prior) in enumerate(own):
+            if k > 0 and points is not None and prior is not None:
+                points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
+                rel = (contour_length(points) - prior.length_px) / prior.length_px
+                diag["length_vs_prior"] = round(rel, 4)
+                if status == "ok" and abs(rel) > params.length_tolerance:
+                    diag["best_guess_rc"] = points
+                    status = "self_contact" if rel < 0 else "ambiguous"
+                    points = None
+            touches_k = touches or bool(diag.get("left_image"))
+            if touches_k and status not in ("too_small",):
+                if status in ("ambiguous", "self_contact"):
+                    diag["unresolved"] = status
+                status = "touches_border"
+            com_k = com
+            if len(own) > 1:
+                # several filaments in one object: each its own centre (its
+                # centreline's, or its skeleton path's when not traced), not
+                # the object's
+                line = points if points is not None else (
+                    partners[k - 1]["points"] if k > 0 else diag.get("best_guess_rc"))
+                if line is not None and len(line) >= 2:
+                    c = center_of_mass(np.asarray(line, dtype=float))
+                    com_k = (float(c[0]), float(c[1]))
+                diag["filaments_in_object"] = len(own)
+            detections.append(Detection(
+                label=lab, points_rc=points, status=status, com_rc=com_k, area_px=area,
+                bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
+                touches_border=touches_k, prior_index=prior_index, diagnostics=diag))
     return detections
+
+
+def _mean_distance_px(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean distance (px) from the points of ``a`` to the nearest points of ``b``."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(np.asarray(b, dtype=float)).query(np.asarray(a, dtype=float))
+    return float(np.mean(d))
+
+
+def _prior_along(path: np.ndarray, priors: list, taken: set, radius: float) -> int | None:
+    """Index of the prior that runs along a skeleton path (none of ``taken``), or None.
+
+    The prior's points must lie within ``2 radius`` (px, mean) of the path
+    and cover at least half of it (the path's points within ``2 radius`` of
+    the prior); of several, the closest.
+    """
+    from scipy.spatial import cKDTree
+
+    best, best_d = None, math.inf
+    pts = np.asarray(path, dtype=float)
+    tree = cKDTree(pts)
+    for i, prior in enumerate(priors):
+        if i in taken:
+            continue
+        q = np.asarray(prior.points_rc, dtype=float)
+        d, _ = tree.query(q)
+        back, _ = cKDTree(q).query(pts)
+        mean = float(np.mean(d))
+        if mean <= 2.0 * radius and np.mean(back <= 2.0 * radius) >= 0.5 and mean < best_d:
+            best, best_d = i, mean
+    return best
 
 
 def _bounding_boxes(labels: np.ndarray, n_obj: int) -> list:

@@ -306,10 +306,54 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
         dist = _mean_distance(pts, np.asarray(prior.points_rc, dtype=float))
         info["trail_vs_prior"] = (round(rel, 4), round(dist, 2))
         explained_end = abs(rel) <= params.prior_end_contact_tolerance and dist <= 3.0
-    return _judge_trail(graph, main, margins, params, info, prior_resolved=prior is not None and
-                        info.get("prior_cost_margin") is not None
-                        and info["prior_cost_margin"] >= params.min_prior_cost_margin,
-                        end_explained=explained_end)
+    choice = _judge_trail(graph, main, margins, params, info, prior_resolved=prior is not None and
+                          info.get("prior_cost_margin") is not None
+                          and info["prior_cost_margin"] >= params.min_prior_cost_margin,
+                          end_explained=explained_end)
+    if choice.points is not None:
+        partners = _crossing_partners(graph, main, strands, margins, params)
+        if partners:
+            choice.info["partners"] = partners
+    return choice
+
+
+def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margins: dict,
+                       params: CenterlineParams) -> list:
+    """Strands of other filaments crossing the chosen trail: each its own filament.
+
+    A strand qualifies when it shares no edge with the trail, runs from tip
+    to tip, passes through a junction of the trail (it goes on straight
+    across, paired by tangent continuity: the pairing of least total
+    deflection, see :func:`_best_pairings`), every junction it passes is
+    paired with at least ``min_pairing_margin_deg`` to spare, and it is at
+    least ``min_length_px`` long. A branch that stops at the trail (a T's
+    foot, a "<") is no such strand: it ends at the junction, not at a tip.
+
+    Returns a list of dicts: ``points`` (skeleton path, px), ``crossing_nodes``
+    (junctions it passes) and ``other_strands_rc`` (every edge it does not
+    use: the trail's light and the rest are not its own).
+    """
+    used = {k for k, _ in main.steps}
+    main_nodes = set(main.nodes)
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    out = []
+    for strand in strands:
+        if strand.closed or not strand.steps or any(k in used for k, _ in strand.steps):
+            continue
+        if graph.kinds[strand.nodes[0]] != "tip" or graph.kinds[strand.nodes[-1]] != "tip":
+            continue
+        inner = [n for n in strand.nodes[1:-1] if graph.kinds[n] == "junction"]
+        if not inner or not any(n in main_nodes for n in inner):
+            continue
+        if any(margins.get(n, math.inf) < min_margin for n in inner):
+            continue
+        if _strand_length(graph, strand) < params.min_length_px:
+            continue
+        own = {k for k, _ in strand.steps}
+        out.append({"points": strand.points(graph),
+                    "crossing_nodes": [np.asarray(graph.nodes[n]).tolist() for n in sorted(set(inner))],
+                    "other_strands_rc": [graph.edges[k].points for k in range(len(graph.edges)) if k not in own]})
+    return out
 
 
 def _trail_key(trail: _Strand) -> tuple:
