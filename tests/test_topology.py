@@ -10,10 +10,12 @@ that is traced must be ``ok`` in at least 90 % of its frames with median
 ``|dL|/L < 2 %`` and median energy score ``< 1``.
 
 The classes the stage does not resolve yet (tight hairpins, hooks and curls
-lying on the body are refused as ``self_contact``; the crossing partner of
-an X and the second filament of a T or "<" get no trace of their own) are
-marked ``xfail(strict=True)`` against the issue's targets, so they fail
-loudly once they are met.
+lying on the body are refused as ``self_contact``; a 30 deg crossing and
+the frames where the partner's end lies on the other filament are refused;
+the second filament of a T or "<" gets no trace of its own) are marked
+``xfail(strict=True)`` against the issue's targets, so they fail loudly
+once they are met. Each rule that closed a silent error has a test below
+that fails without it (the seeds and frame counts where it was seen).
 """
 
 from __future__ import annotations
@@ -55,9 +57,9 @@ def results(tmp_path_factory):
     return _run(N_FRAMES, tmp_path_factory.mktemp("topology"))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13: silent errors remain at 2-4 % of the ok rows over 6-20 "
-                                       "frames per class (energy off at a 30 deg crossing or a T foot, a sharp "
-                                       "'<' traced round its corner, a 0.6 um hook traced with E 30 % high)")
+@pytest.mark.xfail(strict=True, reason="issue 13: a short 0.6 um hook traced with its fold too tight (E 20-35 % "
+                                       "high) is still ok in about 1 frame in 50-100 (here 1 of 51 ok rows); "
+                                       "over the benchmark at 6-24 frames and several seeds 0.4 % of ok rows")
 def test_no_silent_errors(results):
     n_ok = sum(r["n_ok_rows"] for r in results.values())
     n_silent = sum(r["n_silent"] for r in results.values())
@@ -66,26 +68,15 @@ def test_no_silent_errors(results):
     assert n_silent < 0.01 * n_ok, {k: r["n_silent"] for k, r in results.items() if r["n_silent"]}
 
 
-LENGTH_NOT_YET = ["J hook"]
-
-
-@pytest.mark.parametrize("name", [n for n in RESOLVED + NOT_YET + TWO_FILAMENTS if n not in LENGTH_NOT_YET])
+@pytest.mark.parametrize("name", RESOLVED + NOT_YET + TWO_FILAMENTS)
 def test_ok_lengths_are_right(results, name):
     # What issue 13 found first: ok rows 8-25 % short (a hook missed, a loop
     # skipped or gone round the wrong way, a trail along the other filament's
-    # arm). No ok row may miss or add more than 5 % of its filament's length,
-    # nor run along no filament at all (the J hook still does in one frame:
-    # below; the sharp "<" does at 8-12 frames per class, see
-    # test_no_silent_errors).
+    # arm, a J hook's trace cutting across its fold: refused now as a path
+    # ending inside a thick band). No ok row may miss or add more than 5 %
+    # of its filament's length, nor run along no filament at all.
     r = results[name]
     assert r["n_bad_length"] == 0
-
-
-@pytest.mark.parametrize("name", LENGTH_NOT_YET)
-@pytest.mark.xfail(strict=True, reason="issue 13: in 1 of these 6 frames the J hook's trace cuts across the "
-                                       "fold (24 % short)")
-def test_ok_lengths_are_right_not_yet(results, name):
-    assert results[name]["n_bad_length"] == 0
 
 
 @pytest.mark.parametrize("name", RESOLVED)
@@ -101,6 +92,17 @@ def test_filament_zero_of_a_contact_is_found(results, name):
     # Filament 0 of every crossing / contact class is traced ok in at least
     # half the frames (the partner is the part not done yet).
     assert results[name]["n_ok_rows"] >= N_FRAMES // 2 or name == "< contact"
+
+
+@pytest.mark.parametrize("name", ["X 60deg", "X 90deg"])
+def test_both_filaments_of_an_x_are_traced(results, name):
+    # Each filament of an X is its own detection and track. Of the 6 frames
+    # the first and the last have the sliding filament's end lying on the
+    # other (a T, honestly refused), so 10 of the 12 filament-frames can be
+    # ok and each filament keeps one id in 4 of its 6 frames at least.
+    # Before the crossing partners were traced: 50 % and 0.
+    r = results[name]
+    assert r["ok"] >= 0.8 and r["one_id"] >= 0.6, r
 
 
 @pytest.mark.parametrize("name", NOT_YET + TWO_FILAMENTS)

@@ -233,13 +233,25 @@ def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, oth
             ex = np.asarray(exclude)
             near = np.min(np.hypot(path[:, None, 0] - ex[None, :, 0], path[:, None, 1] - ex[None, :, 1]), axis=1)
             thick &= near > 2.5 * psf_guess + 1.0
-        longest_thick = 0.0
+        longest_thick, thick_end = 0.0, 0.0
+        end_reach = 2.0 * psf_guess + 1.0
         for a, b in _runs(thick):
             # short thick stretches are tight folds (their inside fills in)
             # or blobs on the filament; only long ones are two strands
             run = float(s_path[min(b, len(s_path) - 1)] - s_path[a])
             longest_thick = max(longest_thick, run)
+            # A path ending inside a thick band: a filament's end is no
+            # wider than its line, so a band there holds a strand the path
+            # did not follow (a hook's arm it cut across). Half the
+            # min_contact_px is enough: a fold's filled-in apex lies
+            # between its arms, not at an end of the path.
+            if s_path[a] <= end_reach or s_path[min(b, len(s_path) - 1)] >= s_path[-1] - end_reach:
+                thick_end = max(thick_end, run)
         diag["thick_run_px"] = round(longest_thick, 1)
+        if thick_end >= 0.5 * params.min_contact_px:
+            diag["thick_at_end_px"] = round(thick_end, 1)
+            diag["best_guess_rc"] = path
+            return None, "self_contact", float(skeleton_length), diag
         if longest_thick >= params.min_contact_px:
             diag["best_guess_rc"] = path
             return None, "self_contact", float(skeleton_length), diag
