@@ -117,12 +117,15 @@ def test_unresolved_classes_against_the_targets(results, name):
 
 @pytest.mark.slow
 def test_whole_benchmark(tmp_path):
-    # The benchmark's own size (16 frames per class, about 110 ok rows): no
-    # ok row with a wrong length outside the sharp "<", and the resolved
-    # classes meet the targets.
+    # The benchmark's own size (16 frames per class, about 136 ok rows): no
+    # ok row with a wrong length, silent errors under the 1 % (none
+    # here; 6 of 1299 ok rows over ten runs of 6-24 frames and five seeds),
+    # and the resolved classes meet the targets.
     rows = _run(16, tmp_path)
-    assert sum(r["n_ok_rows"] for r in rows.values()) >= 90
-    assert sum(r["n_bad_length"] for name, r in rows.items() if name != "< contact") == 0
+    n_ok = sum(r["n_ok_rows"] for r in rows.values())
+    assert n_ok >= 120
+    assert sum(r["n_bad_length"] for r in rows.values()) == 0
+    assert sum(r["n_silent"] for r in rows.values()) < 0.01 * n_ok
     for name in RESOLVED:
         assert rows[name]["ok"] >= 0.9 and rows[name]["dL_med"] < 0.02 and rows[name]["score_med"] < 1.0
 
