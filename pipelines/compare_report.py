@@ -311,9 +311,11 @@ def _centerline_lookup(centerlines: pd.DataFrame | None):
 
 def _turns_verdict_section(section: Section, verdict):
     """The experiment's turns against the ensemble's (:mod:`pipelines.compare_verdict`)."""
-    section.verdict(f"turns: {verdict.verdict.upper()}: {verdict.reason}",
-                    {"agree": "good", "disagree": "bad"}.get(verdict.verdict, "neutral"))
-    section.table(verdict.observables_table(),
+    section.verdict(f"turns: {verdict.reason}", {"agree": "good", "disagree": "bad"}.get(verdict.verdict, "neutral"))
+    table = verdict.observables_table()
+    if table.empty:
+        return
+    section.table(table,
                   caption=f"Turns: {verdict.n_experiment_turns} experimental against {verdict.n_ensemble_turns} "
                           f"simulated turns of {verdict.n_members} runs over the movie's strain window "
                           "(ensemble quantiles, permutation p-values)")
