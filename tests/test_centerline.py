@@ -12,7 +12,6 @@ per class; benchmarks/bench_centerline.py measures the full table.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +22,6 @@ from actintrack.centerline import (CenterlineParams, Prior, detect_filaments, fi
 from actintrack.errors import ActintrackError
 
 FRAME = (160, 160)
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
 def _params(snr: float = 10.0) -> render.RenderParams:
@@ -390,10 +388,8 @@ def test_params_validation():
     assert "spur_length_px" in CenterlineParams().to_dict()
 
 
-def test_real_tirf_image_finds_dozens_of_filaments():
-    path = REAL / "actin_tirf_many_filaments.tif"
-    if not path.exists():
-        pytest.skip(f"real data not found at {REAL}")
+def test_real_tirf_image_finds_dozens_of_filaments(real_data):
+    path = real_data / "actin_tirf_many_filaments.tif"
     import tifffile
 
     image = tifffile.imread(path)
@@ -428,10 +424,10 @@ REAL_EXPECTED = [
 
 
 @pytest.mark.parametrize("name, index, expected", REAL_EXPECTED)
-def test_real_files_run(name, index, expected):
-    path = REAL / name
+def test_real_files_run(name, index, expected, real_data):
+    path = real_data / name
     if not path.exists():
-        pytest.skip(f"real data not found at {REAL}")
+        pytest.skip(f"{name} not in {real_data}")
     import tifffile
 
     stack = tifffile.imread(path)
