@@ -31,6 +31,7 @@ shapes a Brownian step can take the mobility on (``simulation.stepper``).
 Run:  python benchmarks/bench_simulation.py            (about 15 minutes)
       python benchmarks/bench_simulation.py --quick    (N = 64 only, no 10x run)
       python benchmarks/bench_simulation.py --small-noise   (about 1 minute)
+      python benchmarks/bench_simulation.py --speed   (steps/s of the three mobility shapes, 1 minute)
 """
 
 from __future__ import annotations
@@ -101,9 +102,13 @@ def main(argv=None) -> int:
     parser.add_argument("--ensemble-strain", type=float, default=60.0, help="strain units per path")
     parser.add_argument("--small-noise", action="store_true",
                         help="only the small-noise comparison with SBDF2 across the phase chart")
+    parser.add_argument("--speed", action="store_true",
+                        help="only the steps per second of the three mobility shapes of a Brownian step")
     args = parser.parse_args(argv)
     if args.small_noise:
         return small_noise_table()
+    if args.speed:
+        return speed_table()
 
     # compile once outside the timings (cached on disk after the first run)
     t0 = time.perf_counter()
@@ -177,6 +182,40 @@ def small_noise_table() -> int:
                 print(f"  {mobility:8s} mubar/c = {mu_over_c:7.0e}  {shape:13s} ({r['resolved_modes']:2d} of 31 modes "
                       f"resolved): shape {r['shape_difference']:.4f} L, max E {eb:8.3f} vs {ed:8.3f} "
                       f"({100 * (eb / ed - 1):+.2f} %), min L_ee/L {lb:.4f} vs {ld:.4f} ({lb - ld:+.4f})", flush=True)
+    return 0
+
+
+#: Steps timed per shape and N in ``--speed`` (after a warm-up), and the repeats (best kept).
+SPEED_STEPS = 3000
+SPEED_REPEATS = 3
+
+
+def speed_table() -> int:
+    """Steps per second of a Brownian step on each mobility shape, at the U-turn case, one core."""
+    from simulation.run import build_model, initial_state
+    from simulation.stepper import MOBILITY_SHAPES, Integrator
+
+    print(f"Brownian steps per second at the U-turn case (mubar = {MUBAR:.3g}, lp/L = {LP_OVER_L}, non-local, "
+          f"automatic dt), best of {SPEED_REPEATS} x {SPEED_STEPS} steps, shapes timed in turn:")
+    for n in (32, 64):
+        params = case(n, seed=1)
+        dt = params.steps()[0]
+        model = build_model(params)
+        init_rng, noise_rng = make_rngs(1)
+        q0 = initial_state(params, model, init_rng)
+        best = {}
+        for _ in range(SPEED_REPEATS):
+            for shape in MOBILITY_SHAPES:  # interleaved, so that a busy moment hits all three alike
+                integrator = Integrator(model, dt, params.kT, noise=GaussianNoise(np.random.default_rng(7), n),
+                                        mobility_shape=shape)
+                q = integrator.advance(q0, 50)  # compiled, and the slice length measured
+                start = time.perf_counter()
+                integrator.advance(q, SPEED_STEPS)
+                best[shape] = max(best.get(shape, 0.0), SPEED_STEPS / (time.perf_counter() - start))
+        ref = best["resolved"]
+        print(f"  N = {n:3d}, dt = {dt * MUBAR:.4f}/mubar: "
+              + "; ".join(f"{shape} {rate:7.0f} steps/s ({rate / ref:.2f} x resolved)" for shape, rate in best.items()),
+              flush=True)
     return 0
 
 

@@ -66,7 +66,10 @@ Deterministic runs (SBDF2) use the full shape.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import time
 
 import numpy as np
 
@@ -79,6 +82,17 @@ __all__ = ["GaussianNoise", "CoarsenedNoise", "Integrator", "RFD_EPSILON"]
 #: negligible O(eps) bias, large enough that rounding (about 1e-16 cond(R) / eps)
 #: stays far below the statistical noise of the estimator.
 RFD_EPSILON = 1e-6
+
+#: Steps whose random numbers are drawn at once (the random stream is the same whatever
+#: the slicing of the compiled calls).
+NOISE_CHUNK = 2048
+
+#: Wall time (seconds) of one compiled call: Python handles signals (SIGINT, SIGTERM)
+#: only between calls, so a stop request waits at most about this long.
+SLICE_SECONDS = 0.2
+
+#: Steps of the first compiled call of an integrator, before its speed is known.
+FIRST_SLICE = 4
 
 #: A step that turns any segment by more than this (radians) is a blow-up.
 MAX_ANGLE_STEP = 0.5 * math.pi
@@ -115,6 +129,30 @@ def resolved_projector(n_points: int, c: float, dt: float, rate: float | None):
     basis = np.cos(np.pi * np.outer(keep, j) / nseg)  # (modes, segments)
     basis /= np.linalg.norm(basis, axis=1, keepdims=True)
     return np.ascontiguousarray(basis.T @ basis), int(len(keep))
+
+
+_HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name))
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back during one compiled call; deliver them when it returns.
+
+    Python cannot run a signal handler inside compiled code anyway, and one
+    that runs at the edge of the call (numba checks for pending signals while
+    it boxes the results, or while it compiles the kernel on the first call)
+    raises inside numba: "returned a result with an exception set", "no
+    compiled object yet", an internal error instead of exit 130 / 143. Held
+    back, the signal is handled right after the call, between slices.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
 
 
 class GaussianNoise:
@@ -210,6 +248,7 @@ class Integrator:
         # shape is taken half a step ahead along it
         self._increment = np.zeros(model.n_points + 1)
         self.steps_taken = 0
+        self._seconds_per_step = None  # measured wall time of a step (slices the compiled calls)
         # A Brownian step may legitimately redraw the stiff joint angles from equilibrium
         # (std sqrt(2 h kT) for a change) and turn the filament by rotational diffusion
         # (rotational mobility at most 12 (c + 2) per unit length^3); ten standard
@@ -236,28 +275,60 @@ class Integrator:
                 np.ascontiguousarray(m.flow_matrix, dtype=float))
         done = 0
         while done < n_steps:
-            chunk = min(n_steps - done, 2048)
+            chunk = min(n_steps - done, NOISE_CHUNK)
             if self.kT > 0:
+                # the noise is drawn per chunk (the random stream does not depend on the
+                # slicing below); the kernel runs on slices of it short enough in wall time
+                # that Python sees a signal (SIGINT, SIGTERM) between them
                 w1, w2, wt = (np.ascontiguousarray(w) for w in self.noise.draw(chunk))
-                q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
-                    q, self._thermal, self._increment, chunk, self.dt, self.kT, w1, w2, wt, self.rfd_epsilon,
-                    1.0 if self.ito_drift else 0.0, 1.0 if self.exact_bending_noise else 0.0,
-                    self.joint_limit, self.turn_limit,
-                    _SHAPE_CODES[self.mobility_shape], self.projector, *args)
-                self._q_prev = None  # the Brownian scheme is one-step
+                start = 0
+                while start < chunk:
+                    piece = min(chunk - start, self._slice_steps())
+                    tic = time.perf_counter()
+                    with _signals_held():
+                        q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
+                            q, self._thermal, self._increment, piece, self.dt, self.kT,
+                            w1[start:start + piece], w2[start:start + piece], wt[start:start + piece],
+                            self.rfd_epsilon, 1.0 if self.ito_drift else 0.0,
+                            1.0 if self.exact_bending_noise else 0.0, self.joint_limit, self.turn_limit,
+                            _SHAPE_CODES[self.mobility_shape], self.projector, *args)
+                    self._record_speed(steps, time.perf_counter() - tic)
+                    self._q_prev = None  # the Brownian scheme is one-step
+                    self.steps_taken += steps
+                    q = q_new
+                    if status != kernels.STATUS_OK:
+                        raise SimulationBlowUpError(self._message(status))
+                    start += piece
             else:
-                have_prev = self._q_prev is not None
-                q_prev = self._q_prev if have_prev else q.copy()
-                q_new, q_prev, steps, status = kernels.advance_deterministic(
-                    q, q_prev, have_prev, chunk, self.dt, self.joint_limit, self.turn_limit, *args)
-                if steps > 0:
-                    self._q_prev = q_prev
-            self.steps_taken += steps
-            q = q_new
-            if status != kernels.STATUS_OK:
-                raise SimulationBlowUpError(self._message(status))
+                start = 0
+                while start < chunk:
+                    piece = min(chunk - start, self._slice_steps())
+                    have_prev = self._q_prev is not None
+                    q_prev = self._q_prev if have_prev else q.copy()
+                    tic = time.perf_counter()
+                    with _signals_held():
+                        q_new, q_prev, steps, status = kernels.advance_deterministic(
+                            q, q_prev, have_prev, piece, self.dt, self.joint_limit, self.turn_limit, *args)
+                    self._record_speed(steps, time.perf_counter() - tic)
+                    if steps > 0:
+                        self._q_prev = q_prev
+                    self.steps_taken += steps
+                    q = q_new
+                    if status != kernels.STATUS_OK:
+                        raise SimulationBlowUpError(self._message(status))
+                    start += piece
             done += chunk
         return q
+
+    def _slice_steps(self) -> int:
+        """Steps per compiled call: about :data:`SLICE_SECONDS` of wall time at the speed seen so far."""
+        if self._seconds_per_step is None:
+            return FIRST_SLICE  # the first call also compiles (or loads) the kernel
+        return int(min(NOISE_CHUNK, max(1, SLICE_SECONDS / self._seconds_per_step)))
+
+    def _record_speed(self, steps: int, seconds: float):
+        if steps > 0:
+            self._seconds_per_step = seconds / steps
 
     def _message(self, status: int) -> str:
         where = f"at step {self.steps_taken + 1} (t = {self.time + self.dt:.6g} relaxation times)"
