@@ -29,6 +29,13 @@ def make_rngs(seed: int):
     return np.random.default_rng(init_seq), np.random.default_rng(noise_seq)
 
 
+def _versions() -> dict:
+    """Versions of the libraries that compute a run (the compiled kernels, the random numbers)."""
+    import numba
+
+    return {"numpy": np.__version__, "numba": numba.__version__}
+
+
 def build_model(params: SimulationParams) -> DiscreteFilament:
     """The discrete filament operators for ``params``."""
     return DiscreteFilament(params.n_points, params.slenderness, params.mobility,
@@ -131,6 +138,16 @@ def simulate(params: SimulationParams, progress: bool = False, noise=None) -> Tr
         # (of N - 1; simulation.stepper.RESOLVED_RATE)
         "mobility_resolved_modes": integrator.resolved_modes if params.brownian else None,
         "mobility_resolved_rate": integrator.resolved_rate if params.brownian else None,
+        # what else a rerun needs: the Brownian step's options (simulation.stepper.Integrator)
+        # and the random streams (simulation.run.make_rngs from params.seed)
+        "mobility_shape": integrator.mobility_shape if params.brownian else None,
+        "ito_drift": integrator.ito_drift if params.brownian else None,
+        "exact_bending_noise": integrator.exact_bending_noise if params.brownian else None,
+        "rfd_epsilon": integrator.rfd_epsilon if params.brownian else None,
+        "random_streams": ("numpy default_rng (PCG64) on SeedSequence(seed).spawn(2): initial shape, noise; "
+                           "noise drawn as (W1, W2, W~) rows per step"),
+        "noise_source": type(integrator.noise).__name__ if params.brownian else None,
+        "versions": _versions(),
         "dt": dt,
         "dt_strain": dt * params.mubar if params.mubar > 0 else None,
         "steps": steps,

@@ -163,3 +163,19 @@ def test_cli_bad_values_give_one_line_errors(argv, words, capsys, tmp_path):
 
 def test_trajectory_is_exported():
     assert Trajectory.__name__ == "Trajectory"
+
+
+def test_meta_records_what_a_rerun_needs(tmp_path, noisy_run):
+    meta = read_meta(noisy_run.write(tmp_path / "out", "run1")["meta"])
+    run = meta["run"]
+    assert run["mobility_shape"] == "deterministic" and run["ito_drift"] is True
+    assert run["exact_bending_noise"] is True and run["rfd_epsilon"] == pytest.approx(1e-6)
+    assert run["noise_source"] == "GaussianNoise" and run["mobility_resolved_rate"] == pytest.approx(0.1)
+    assert set(run["versions"]) == {"numpy", "numba"}
+    # the recorded parameters alone rebuild the run, bit for bit
+    recorded = {k: v for k, v in meta["params"].items() if k != "derived"}
+    rerun = simulate(SimulationParams(**recorded))
+    np.testing.assert_array_equal(rerun.centerlines, noisy_run.centerlines)
+    # a deterministic run has no Brownian options to record
+    quiet = simulate(SimulationParams(mubar=3000.0, c=15.0, n_points=8, duration=0.5, output_interval=0.25))
+    assert quiet.info["scheme"] == "sbdf2" and quiet.info["mobility_shape"] is None
