@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from actintrack import shape
+from actintrack import centerline, shape  # noqa: F401  (centerline: the priors test needs it importable)
 from actintrack.track import (
     Tracker,
     TrackParams,
@@ -280,7 +280,6 @@ def test_closed_tracks_release_their_masks():
 
 
 def test_priors_follow_the_track_and_prior_index_links():
-    pytest.importorskip("actintrack.centerline")
     tracker = Tracker(TrackParams())
     tracker.update(0, [rod((50, 50), 40)])
     tracker.update(1, [rod((50, 53), 40)])

@@ -28,7 +28,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from actintrack import shape
+import simulation
+from actintrack import process, render, shape
 from actintrack.errors import ActintrackError
 from actintrack.tables import (TURNS_COLUMNS, centerlines_table,
                                empty_frame_row, frame_row, frames_table, read_table)
@@ -764,7 +765,6 @@ def test_sample_truth_tables_are_classified(stem):
 
 @pytest.fixture(scope="module")
 def processed_samples(tmp_path_factory):
-    process = pytest.importorskip("actintrack.process")
     results = {}
     for stem in SAMPLES:
         movie = SAMPLE_DIR / f"{stem}.tif"
@@ -795,7 +795,6 @@ def test_rendered_movies_are_classified_like_their_truth(processed_samples, stem
 
 
 def _simulate_tables(mubar_over_c, duration, lp_over_l, seed):
-    simulation = pytest.importorskip("simulation")
     c = 15.0
     params = simulation.SimulationParams(
         mubar=mubar_over_c * c, lp_over_L=lp_over_l, c=c, n_points=32, duration=duration,
@@ -847,7 +846,6 @@ def test_real_movies_without_flow_give_no_complete_turn(tmp_path, name):
     movie = REAL_DIR / f"{name}.tif"
     if not movie.exists():
         pytest.skip(f"{movie} is absent (the shared real-data folder is not mounted)")
-    process = pytest.importorskip("actintrack.process")
     res = process.process_movie(movie, out=tmp_path, quiet=True, overlay=False)
     turns = classify_turns(res.frames, res.centerlines)
     assert list(turns.columns) == TURNS_COLUMNS + TURN_EXTRA_COLUMNS
@@ -862,8 +860,6 @@ def test_rendered_s_turn_movie_is_classified_s(tmp_path):
     # and run through the whole image pipeline must come out as one S turn,
     # as its exact truth does; the U-versus-S decision rests on the fold count
     # measured on image centrelines.
-    process = pytest.importorskip("actintrack.process")
-    render = pytest.importorskip("actintrack.render")
     seq = s_turn_sequence(length=16.0, radius=0.8, speed=1.5, d_strain=0.2)
     strains = np.array([g for g, _ in seq])
     shapes = [r - shape.center_of_mass(r) for _, r in seq]
@@ -887,8 +883,6 @@ def test_rendered_partial_u_and_s_movies_are_classified_as_partial(tmp_path, kin
     # and traced by process: the frames seen decide the regime (one fold
     # travelling; two folds running in from both ends), and the turn stays
     # marked partial.
-    process = pytest.importorskip("actintrack.process")
-    render = pytest.importorskip("actintrack.render")
     if kind == "U":
         seq = u_turn_sequence(length=16.0, radius=0.8, speed=1.5, d_strain=0.2)[:60]  # ends mid-travel (event: 38-77)
         expected_reason = "partial_end"
