@@ -1061,6 +1061,13 @@ def _measure_turn(number, t: _Turn, series: _Series, lines, psi, baseline, param
         return row
     flip = np.isfinite(t.half_turns) and t.half_turns != 0
     if flip:
+        if lines and _s_buckled(series, t, lines, params):
+            # bent into two opposite folds while it flipped: an S shape, not a C (a bend as a
+            # whole); the fold analysis measures it
+            _measure_fold_turn(row, t, series, lines, baseline, params)
+            if row["regime"] != "unclassified":
+                return row
+            row["reason"] = ""
         direction = 1.0 if t.half_turns > 0 else -1.0
         start_band = series.band[t.ev_start - 1] if t.ev_start > t.start else float("nan")
         if not np.isfinite(start_band):
@@ -1069,6 +1076,28 @@ def _measure_turn(number, t: _Turn, series: _Series, lines, psi, baseline, param
         return row
     _measure_fold_turn(row, t, series, lines, baseline, params)
     return row
+
+
+def _s_buckled(series: _Series, t: _Turn, lines, params) -> bool:
+    """Whether a flip held two opposite complete folds on ``classify_median_samples`` event frames.
+
+    A C is a bend of the filament as a whole: one sign of curvature. At
+    strong flow a flipping filament buckles in a higher mode instead, two
+    opposite folds (each turning by at least ``onset_turning_rad``) with a
+    straight middle: the S shape (at mubar/c = 1e4, lp/L = 5: folds of
+    about 3 rad and 0.25-0.3 L each, E ~ 37 B/L, where a C of the same
+    omega holds ~5). Persistence over a few frames, as for the C decision,
+    keeps a thermal wiggle of a floppy filament from counting.
+    """
+    seen = 0
+    for i in range(t.ev_start, t.ev_stop + 1):
+        r = lines.get(int(series.frame[i]))
+        if r is None:
+            continue
+        complete = [f.turning_rad for f in find_folds(r, params) if abs(f.turning_rad) >= params.onset_turning_rad]
+        if len(complete) >= 2 and min(complete) < 0 < max(complete):
+            seen += 1
+    return seen >= max(params.classify_median_samples, 1)
 
 
 def _compressional(series: _Series, t: _Turn, start_band: float, direction: float, params) -> np.ndarray:

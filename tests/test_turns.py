@@ -441,6 +441,44 @@ def test_s_turn_recovers_fold_radius_and_snaking_speed():
     assert turn.fold_radius_energy_um == pytest.approx(expected, rel=0.04)
 
 
+def s_buckled_flip_sequence(length=10.0, fold_turning=3.0, d_strain=0.2):
+    """A filament flipping on a Jeffery orbit while buckled into two opposite folds (an S shape).
+
+    Each fold turns the tangent by ``fold_turning`` (growing and relaxing
+    with the compression, like the C of :func:`tumble_sequence`) over a
+    quarter of the length, with a straight part between: the mode-2 buckle
+    of a stiff filament in strong flow (mubar/c = 1e4, lp/L = 5 in the
+    sweeps: folds of ~3 rad and 0.25-0.3 L).
+    """
+    aspect = 8.0
+    total = (2 * math.pi + 0.6) * (aspect**2 + 1) / aspect
+    strain = np.arange(0.0, total, d_strain)
+    seq = []
+    for g, th in zip(strain, jeffery_angle(strain, aspect)):
+        chi = (th + math.pi / 2) % math.pi - math.pi / 2
+        turning = fold_turning * math.sin(2 * chi) ** 2 if -math.pi / 2 < chi < 0 else 0.0
+
+        def tangent(s, turning=turning):
+            profile = turning * (ramp((s - 0.15 * length) / (0.25 * length))
+                                 - ramp((s - 0.6 * length) / (0.25 * length)))
+            return profile - profile.mean()
+
+        seq.append((g, from_tangent(tangent, length, rotate=th)))
+    return seq
+
+
+def test_a_flip_buckled_into_two_opposite_folds_is_s_not_c():
+    frames, lines = tables_from_sequence(s_buckled_flip_sequence())
+    turns = classify_turns(frames, lines)
+    assert (turns["half_turns"] == -1).all() and turns["complete"].all() and len(turns) == 2
+    # whole-body bending criteria alone would call it C (E far above 1, omega far below 0.85)
+    assert (turns["peak_energy"] > 10).all() and (turns["min_omega"] < 0.5).all()
+    assert list(turns["regime"]) == ["S", "S"] and (turns["n_folds"] == 2).all()
+    # the same flips with folds too weak to be complete (turning < 3 pi / 4) stay a C
+    frames, lines = tables_from_sequence(s_buckled_flip_sequence(fold_turning=2.0))
+    assert list(classify_turns(frames, lines)["regime"]) == ["C", "C"]
+
+
 def test_thermal_shapes_do_not_make_a_tumble_a_c_buckle():
     # Equilibrium shapes at L/lp = 0.25 in every frame (stiffer than the
     # images show them, since a 65 ms exposure averages over many mode-1
