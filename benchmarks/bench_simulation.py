@@ -31,6 +31,8 @@ shapes a Brownian step can take the mobility on (``simulation.stepper``).
 Run:  python benchmarks/bench_simulation.py            (about 15 minutes)
       python benchmarks/bench_simulation.py --quick    (N = 64 only, no 10x run)
       python benchmarks/bench_simulation.py --small-noise   (about 1 minute)
+      python benchmarks/bench_simulation.py --movies --paths 3 --ensemble-strain 100
+          (the 10x-smaller-step comparison at the paper's three movies, N = 32; ~10 CPU-minutes)
       python benchmarks/bench_simulation.py --speed   (steps/s of the three mobility shapes, 1 minute)
 """
 
@@ -104,7 +106,12 @@ def main(argv=None) -> int:
                         help="only the small-noise comparison with SBDF2 across the phase chart")
     parser.add_argument("--speed", action="store_true",
                         help="only the steps per second of the three mobility shapes of a Brownian step")
+    parser.add_argument("--movies", action="store_true",
+                        help="only the 10x-smaller-step comparison at the paper's three movies")
+    parser.add_argument("--n", type=int, default=32, help="points on the filament for --movies")
     args = parser.parse_args(argv)
+    if args.movies:
+        return movies_table(args.n, args.paths, args.ensemble_strain, args.seed)
     if args.small_noise:
         return small_noise_table()
     if args.speed:
@@ -134,33 +141,66 @@ def main(argv=None) -> int:
         return 0
 
     # side by side: the automatic step and 10x smaller, on the same Brownian paths
-    factor = 10
     strain = args.ensemble_strain
-    pairs = []
-    for seed in range(args.seed, args.seed + args.paths):
-        base = case(64, seed=seed, strain=strain)
-        dt_coarse = base.steps()[0]
-        fine_params = case(64, dt=dt_coarse / factor, seed=seed, strain=strain)
-        _, noise_rng = make_rngs(seed)
-        fine, wall_f = timed(fine_params, noise=GaussianNoise(noise_rng, 64))
-        _, noise_rng = make_rngs(seed)
-        coarse, wall_c = timed(base, noise=CoarsenedNoise(GaussianNoise(noise_rng, 64), factor))
-        a, b = turn_table(coarse), turn_table(fine)
-        print(f"path {seed}: dt = {dt_coarse * MUBAR:.4f}/mubar ({wall_c:.1f} s) vs {dt_coarse * MUBAR / factor:.5f}/mubar "
-              f"({wall_f:.1f} s); turns at strain {_centres(a)} vs {_centres(b)}; plateau E "
-              f"{np.round(a['max_energy'].to_numpy(), 1).tolist()} vs {np.round(b['max_energy'].to_numpy(), 1).tolist()}",
-              flush=True)
-        pairs.append((a, b))
+    pairs = side_by_side(lambda seed, dt: case(64, dt=dt, seed=seed, strain=strain), args.seed, args.paths)
     ensemble(pairs, strain)
 
     # the same without noise (a perturbed straight filament at -5 degrees buckles and flips)
     det = dict(lp_over_L=math.inf, initial_angle_deg=-5.0, perturbation=1e-2)
     coarse_d, wall_cd = timed(case(64, seed=args.seed, strain=20.0, **det))
     dt_d = coarse_d.info["dt"]
-    fine_d, wall_fd = timed(case(64, dt=dt_d / factor, seed=args.seed, strain=20.0, **det))
+    fine_d, wall_fd = timed(case(64, dt=dt_d / FACTOR, seed=args.seed, strain=20.0, **det))
     print(f"\nside by side without noise (N = 64, 20 strain units): dt = {dt_d * MUBAR:.4f}/mubar ({wall_cd:.1f} s) "
-          f"vs {dt_d * MUBAR / factor:.5f}/mubar ({wall_fd:.1f} s)")
+          f"vs {dt_d * MUBAR / FACTOR:.5f}/mubar ({wall_fd:.1f} s)")
     compare(coarse_d, fine_d)
+    return 0
+
+
+#: Steps compared side by side (the automatic one and this many times smaller).
+FACTOR = 10
+
+
+def side_by_side(make_params, first_seed: int, paths: int) -> list:
+    """Turn tables of runs at the automatic step and ``FACTOR`` x smaller on the same Brownian paths.
+
+    ``make_params(seed, dt)`` gives the run's parameters (``dt`` None: automatic).
+    """
+    pairs = []
+    for seed in range(first_seed, first_seed + paths):
+        base = make_params(seed, None)
+        dt_coarse = base.steps()[0]
+        n = base.n_points
+        _, noise_rng = make_rngs(seed)
+        fine, wall_f = timed(make_params(seed, dt_coarse / FACTOR), noise=GaussianNoise(noise_rng, n))
+        _, noise_rng = make_rngs(seed)
+        coarse, wall_c = timed(base, noise=CoarsenedNoise(GaussianNoise(noise_rng, n), FACTOR))
+        a, b = turn_table(coarse), turn_table(fine)
+        print(f"path {seed}: dt = {dt_coarse * base.mubar:.4f}/mubar ({wall_c:.1f} s) vs "
+              f"{dt_coarse * base.mubar / FACTOR:.5f}/mubar ({wall_f:.1f} s); turns at strain {_centres(a)} vs "
+              f"{_centres(b)}; regimes {a['regime'].tolist()} vs {b['regime'].tolist()}; max E "
+              f"{np.round(a['max_energy'].to_numpy(), 1).tolist()} vs {np.round(b['max_energy'].to_numpy(), 1).tolist()}",
+              flush=True)
+        pairs.append((a, b))
+    return pairs
+
+
+#: The paper's three movies (tests/test_simulation_regimes.py): lp/L and mubar; lp = 17 um sets L,
+#: d = 8 nm sets c.
+MOVIES = {"1 (tumble)": (3.75, 2.9e3), "2 (C buckle)": (2.9, 3.9e3), "3 (U turns)": (0.84, 2.1e6)}
+
+
+def movies_table(n_points: int, paths: int, strain: float, first_seed: int) -> int:
+    """The 10x-smaller-step comparison with noise at the paper's three movies."""
+    for name, (lp_over_l, mubar) in MOVIES.items():
+        length = 17.0 / lp_over_l
+
+        def make(seed, dt, lp_over_l=lp_over_l, mubar=mubar, length=length):
+            return SimulationParams.from_geometry(length, 8.0, mubar=mubar, lp_over_L=lp_over_l, n_points=n_points,
+                                                  duration=strain, output_interval=OUTPUT_INTERVAL, seed=seed, dt=dt)
+
+        print(f"\nmovie {name}: lp/L = {lp_over_l}, mubar = {mubar:.3g}, L = {length:.2f} um, "
+              f"c = {make(first_seed, None).slenderness:.2f}, N = {n_points}, non-local", flush=True)
+        ensemble(side_by_side(make, first_seed, paths), strain)
     return 0
 
 
@@ -275,6 +315,10 @@ def ensemble(pairs, strain):
             rel = rel[np.isfinite(rel)]
             print(f"    {name:11s} {100 * rel.mean():+6.2f} % +- {100 * rel.std(ddof=1) / math.sqrt(len(rel)):.2f} %  "
                   f"(median |difference| {100 * np.median(np.abs(rel)):.1f} %, largest {100 * np.abs(rel).max():.1f} %)")
+        shift = np.array([x["centre"] - y["centre"] for x, y in matched])
+        print(f"    turn strain, absolute: median |difference| {np.median(np.abs(shift)):.2f}, largest "
+              f"{np.abs(shift).max():.2f} strain units; same regime in {sum(x['regime'] == y['regime'] for x, y in matched)}"
+              f" of {len(matched)}")
 
 
 #: two turns on the same path, one per step size, are the same turn if their centres are this close
@@ -292,8 +336,10 @@ def match_turns(a, b) -> list:
         if j in used or abs(x - cb[j]) > MATCH_STRAIN:
             continue
         used.add(j)
-        row_a = {"max_energy": a["max_energy"].iloc[i], "peak_energy": a["peak_energy"].iloc[i], "centre": x}
-        row_b = {"max_energy": b["max_energy"].iloc[j], "peak_energy": b["peak_energy"].iloc[j], "centre": cb[j]}
+        row_a = {"max_energy": a["max_energy"].iloc[i], "peak_energy": a["peak_energy"].iloc[i], "centre": x,
+                 "regime": a["regime"].iloc[i]}
+        row_b = {"max_energy": b["max_energy"].iloc[j], "peak_energy": b["peak_energy"].iloc[j], "centre": cb[j],
+                 "regime": b["regime"].iloc[j]}
         pairs.append((row_a, row_b))
     return pairs
 
