@@ -60,8 +60,10 @@ How turns are classified (all thresholds are fields of :class:`TurnParams`)
 1. ``unclassified`` when the data do not decide: partial turn, fewer than
    ``min_ok_frames`` ok frames, too many missing frames (``min_ok_fraction``),
    an event seen on fewer than ``min_event_frames`` samples, a step of the
-   axis between samples too large to tell its sense (``max_chi_step_rad``),
-   or two flips merged into one event.
+   axis between samples too large to tell its sense (``max_chi_step_rad``;
+   unless the centrelines' end-to-end vector, which keeps its direction when
+   a compact shape has no axis, turns in small steps by the half turn the
+   bands say), or two flips merged into one event.
 2. A flip (delta chi = pi) is ``C`` when the filament bent as a whole, i.e.
    both ``max E - baseline >= c_energy_rise`` and ``min omega <=
    c_omega_max`` during the turn, after a running median over
@@ -91,7 +93,10 @@ How turns are classified (all thresholds are fields of :class:`TurnParams`)
    the same filament reach (``thermal_energy_quantile`` of E,
    ``thermal_omega_quantile`` of omega, at the effective lp/L that matches
    the quiet frames' omega; ``thermal_lp_over_l``, ``thermal_energy_level``
-   and ``thermal_omega_level`` in the table).
+   and ``thermal_omega_level`` in the table). A flip that holds two opposite
+   complete folds (each turning by ``onset_turning_rad``) on
+   ``classify_median_samples`` event frames is buckled in a higher mode, an
+   S shape, not a C: it is measured as a fold turn (item 3).
 3. A fold without a flip (delta chi < pi) needs centrelines: a fold is a
    stretch of same-sign (smoothed) curvature whose tangent turns by at least
    ``fold_min_turning_rad``. It is ``S`` when at least ``s_min_fraction`` of
@@ -1054,6 +1059,8 @@ def _measure_turn(number, t: _Turn, series: _Series, lines, psi, baseline, param
         "thermal_omega_level": thermal.omega if thermal is not None else float("nan"),
     }
     reason = _undecided(t, series, row, params)
+    if reason == "ambiguous_rotation" and _end_to_end_decides(t, series, psi):
+        reason = ""
     if reason:
         row["reason"] = reason
         if reason.startswith("partial"):
@@ -1098,6 +1105,28 @@ def _s_buckled(series: _Series, t: _Turn, lines, params) -> bool:
         if len(complete) >= 2 and min(complete) < 0 < max(complete):
             seen += 1
     return seen >= max(params.classify_median_samples, 1)
+
+
+def _end_to_end_decides(t: _Turn, series: _Series, psi: np.ndarray) -> bool:
+    """Whether the end-to-end vector settles the sense of a flip whose axis steps were too large.
+
+    The gyration axis has period pi and no direction at all when the shape
+    is compact (omega near 0: a floppy filament bent through the gradient
+    direction); the end-to-end vector keeps its direction (period 2 pi).
+    When it is seen on every sample of the event and the one either side,
+    each step smaller than pi/3 (so the sense of every step is plain), and
+    its net turn over the window agrees with the half turn counted from the
+    bands (within pi/2), the flip is the one the bands say.
+    """
+    if not (np.isfinite(t.half_turns) and abs(t.half_turns) == 1):
+        return False
+    a, b = max(t.ev_start - 1, t.start), min(t.ev_stop + 1, t.stop)
+    seen = psi[a:b + 1]
+    if seen.size < 2 or not np.all(np.isfinite(seen)) or np.max(np.abs(np.diff(seen))) >= math.pi / 3:
+        return False
+    window = psi[t.start:t.stop + 1]
+    window = window[np.isfinite(window)]
+    return bool(abs(window[-1] - window[0] - t.half_turns * math.pi) < math.pi / 2)
 
 
 def _compressional(series: _Series, t: _Turn, start_band: float, direction: float, params) -> np.ndarray:

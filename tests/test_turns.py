@@ -479,6 +479,26 @@ def test_a_flip_buckled_into_two_opposite_folds_is_s_not_c():
     assert list(classify_turns(frames, lines)["regime"]) == ["C", "C"]
 
 
+def test_end_to_end_vector_settles_a_flip_whose_axis_jumped():
+    # C buckles whose gyration axis is undefined near the gradient direction (as for a compact,
+    # floppy shape with omega near 0): across the gap the axis steps by more than
+    # max_chi_step_rad (about 1.2 rad here), so the sense of the flip is open from the axis alone.
+    frames, lines = tables_from_sequence(tumble_sequence(bend=2.5))
+    chi = frames["chi_rad"].to_numpy()
+    garbled = frames.assign(chi_rad=np.where(np.abs(chi) > math.pi / 2 - 0.6, np.nan, chi))
+    alone = classify_turns(garbled)
+    assert len(alone) == 3
+    assert (alone["reason"] == "ambiguous_rotation").all() and (alone["regime"] == "unclassified").all()
+    # the end-to-end vector (period 2 pi, small steps) settles it: the C buckles are back
+    turns = classify_turns(garbled, lines)
+    assert list(turns["regime"]) == ["C"] * 3 and (turns["reason"] == "").all()
+    # an end-to-end vector that turned the other way does not: mirrored centrelines (x -> -x
+    # turns the end-to-end vector by the opposite sense) leave the turns unclassified
+    mirrored = lines.assign(x_um=-lines["x_um"])
+    other_way = classify_turns(garbled, mirrored)
+    assert len(other_way) == 3 and (other_way["regime"] == "unclassified").all()
+
+
 def test_thermal_shapes_do_not_make_a_tumble_a_c_buckle():
     # Equilibrium shapes at L/lp = 0.25 in every frame (stiffer than the
     # images show them, since a 65 ms exposure averages over many mode-1
