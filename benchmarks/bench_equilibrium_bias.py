@@ -23,6 +23,7 @@ Run:  python benchmarks/bench_equilibrium_bias.py            (about 15 minutes)
       python benchmarks/bench_equilibrium_bias.py --quick    (L/lp = 1 only)
       python benchmarks/bench_equilibrium_bias.py --n 32 --quick --full-shape-mobility
       python benchmarks/bench_equilibrium_bias.py --quick --dt 1e-3 1e-2   (chosen rows)
+      python benchmarks/bench_equilibrium_bias.py --quick --dt 1 --seeds 4 5 6 7 8 9   (other seeds)
 """
 
 from __future__ import annotations
@@ -51,10 +52,10 @@ STEPS = {1e-4: 1_500_000, 1e-3: 600_000, 1e-2: 300_000, 1e-1: 100_000, 1.0: 30_0
 
 
 def measure(n_points: int, mobility: str, lp_over_L: float, dt_lambda: float, resolved_rate,
-            mobility_shape: str = "deterministic") -> dict:
-    """Pooled relative biases over :data:`SEEDS`."""
+            mobility_shape: str = "deterministic", seeds=SEEDS) -> dict:
+    """Pooled relative biases over ``seeds``."""
     energy, energy_se, modes, modes_se = [], [], [], []
-    for seed in SEEDS:
+    for seed in seeds:
         m = measure_equilibrium(n_points, C, mobility, lp_over_L, dt_lambda / LAMBDA_1, STEPS.get(dt_lambda, 300_000),
                                 max(1, int(round(5e-3 / dt_lambda))), seed=seed,
                                 resolved_rate=resolved_rate, mobility_shape=mobility_shape)
@@ -62,7 +63,7 @@ def measure(n_points: int, mobility: str, lp_over_L: float, dt_lambda: float, re
         energy_se.append(m.energy_se / m.energy_exact)
         modes.append(m.mode_variance / m.mode_variance_exact - 1.0)
         modes_se.append(m.mode_variance_se / m.mode_variance_exact)
-    k = len(SEEDS)
+    k = len(seeds)
     return {
         "energy": float(np.mean(energy)),
         "energy_se": float(math.sqrt(np.sum(np.square(energy_se))) / k),
@@ -84,6 +85,8 @@ def main(argv=None) -> int:
                              "before the deterministic shape; see simulation.stepper)")
     parser.add_argument("--dt", type=float, nargs="+", default=list(STEPS),
                         help="the dt lambda_1 rows to run (default: all of %(default)s)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS),
+                        help="seeds pooled per row (default: %(default)s)")
     args = parser.parse_args(argv)
     rate = None if args.full_shape_mobility else RESOLVED_RATE
     shape = "full" if rate is None else ("resolved" if args.resolved_shape_mobility else "deterministic")
@@ -91,12 +94,12 @@ def main(argv=None) -> int:
     print(f"mobility on the {shape} shape "
           f"({'every mode' if rate is None else f'modes with dt lambda_n <= {rate:g} resolved'})")
     print(f"N = {args.n}, {args.mobility} mobility, c = {C:g}; relative bias (measured/exact - 1) "
-          f"+- standard error, {len(SEEDS)} seeds pooled")
+          f"+- standard error, seeds {' '.join(map(str, args.seeds))} pooled")
     print(f"{'L/lp':>5} {'dt lambda_1':>11}   {'<E>':>16}   " + "   ".join(f"{f'<a_{n}^2>':>16}" for n in range(1, 5)))
     for l_over_lp in stiffness:
         for dt_lambda in args.dt:
             t0 = time.perf_counter()
-            r = measure(args.n, args.mobility, 1.0 / l_over_lp, dt_lambda, rate, shape)
+            r = measure(args.n, args.mobility, 1.0 / l_over_lp, dt_lambda, rate, shape, seeds=args.seeds)
             cells = [f"{100 * r['energy']:+6.2f} +- {100 * r['energy_se']:4.2f} %"]
             cells += [f"{100 * b:+6.2f} +- {100 * s:4.2f} %" for b, s in zip(r["modes"], r["modes_se"])]
             print(f"{l_over_lp:5.2g} {dt_lambda:11.0e}   " + "   ".join(cells)
