@@ -86,7 +86,8 @@ def test_an_in_process_sweep_exits_143_soon_after_sigterm(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 143, stderr.decode()
-    assert "terminated" in stderr.decode().lower()
+    text = stderr.decode()
+    assert proc.returncode == 143, f"rc {proc.returncode} after {waited:.1f} s: {text[-3000:]}"
+    assert "terminated" in text.lower(), text[-3000:]
     # a slice is 0.2 s of stepping; 5 s leaves room for cleanup on busy shared cores
     assert waited < 5.0, f"SIGTERM took {waited:.1f} s to stop the run"
