@@ -28,7 +28,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from actintrack import shape
+import simulation
+from actintrack import process, render, shape
 from actintrack.errors import ActintrackError
 from actintrack.tables import (TURNS_COLUMNS, centerlines_table,
                                empty_frame_row, frame_row, frames_table, read_table)
@@ -440,6 +441,64 @@ def test_s_turn_recovers_fold_radius_and_snaking_speed():
     assert turn.fold_radius_energy_um == pytest.approx(expected, rel=0.04)
 
 
+def s_buckled_flip_sequence(length=10.0, fold_turning=3.0, d_strain=0.2):
+    """A filament flipping on a Jeffery orbit while buckled into two opposite folds (an S shape).
+
+    Each fold turns the tangent by ``fold_turning`` (growing and relaxing
+    with the compression, like the C of :func:`tumble_sequence`) over a
+    quarter of the length, with a straight part between: the mode-2 buckle
+    of a stiff filament in strong flow (mubar/c = 1e4, lp/L = 5 in the
+    sweeps: folds of ~3 rad and 0.25-0.3 L).
+    """
+    aspect = 8.0
+    total = (2 * math.pi + 0.6) * (aspect**2 + 1) / aspect
+    strain = np.arange(0.0, total, d_strain)
+    seq = []
+    for g, th in zip(strain, jeffery_angle(strain, aspect)):
+        chi = (th + math.pi / 2) % math.pi - math.pi / 2
+        turning = fold_turning * math.sin(2 * chi) ** 2 if -math.pi / 2 < chi < 0 else 0.0
+
+        def tangent(s, turning=turning):
+            profile = turning * (ramp((s - 0.15 * length) / (0.25 * length))
+                                 - ramp((s - 0.6 * length) / (0.25 * length)))
+            return profile - profile.mean()
+
+        seq.append((g, from_tangent(tangent, length, rotate=th)))
+    return seq
+
+
+def test_a_flip_buckled_into_two_opposite_folds_is_s_not_c():
+    frames, lines = tables_from_sequence(s_buckled_flip_sequence())
+    turns = classify_turns(frames, lines)
+    assert (turns["half_turns"] == -1).all() and turns["complete"].all() and len(turns) == 2
+    # whole-body bending criteria alone would call it C (E far above 1, omega far below 0.85)
+    assert (turns["peak_energy"] > 10).all() and (turns["min_omega"] < 0.5).all()
+    assert list(turns["regime"]) == ["S", "S"] and (turns["n_folds"] == 2).all()
+    # the same flips with folds too weak to be complete (turning < 3 pi / 4) stay a C
+    frames, lines = tables_from_sequence(s_buckled_flip_sequence(fold_turning=2.0))
+    assert list(classify_turns(frames, lines)["regime"]) == ["C", "C"]
+
+
+def test_end_to_end_vector_settles_a_flip_whose_axis_jumped():
+    # C buckles whose gyration axis is undefined near the gradient direction (as for a compact,
+    # floppy shape with omega near 0): across the gap the axis steps by more than
+    # max_chi_step_rad (about 1.2 rad here), so the sense of the flip is open from the axis alone.
+    frames, lines = tables_from_sequence(tumble_sequence(bend=2.5))
+    chi = frames["chi_rad"].to_numpy()
+    garbled = frames.assign(chi_rad=np.where(np.abs(chi) > math.pi / 2 - 0.6, np.nan, chi))
+    alone = classify_turns(garbled)
+    assert len(alone) == 3
+    assert (alone["reason"] == "ambiguous_rotation").all() and (alone["regime"] == "unclassified").all()
+    # the end-to-end vector (period 2 pi, small steps) settles it: the C buckles are back
+    turns = classify_turns(garbled, lines)
+    assert list(turns["regime"]) == ["C"] * 3 and (turns["reason"] == "").all()
+    # an end-to-end vector that turned the other way does not: mirrored centrelines (x -> -x
+    # turns the end-to-end vector by the opposite sense) leave the turns unclassified
+    mirrored = lines.assign(x_um=-lines["x_um"])
+    other_way = classify_turns(garbled, mirrored)
+    assert len(other_way) == 3 and (other_way["regime"] == "unclassified").all()
+
+
 def test_thermal_shapes_do_not_make_a_tumble_a_c_buckle():
     # Equilibrium shapes at L/lp = 0.25 in every frame (stiffer than the
     # images show them, since a 65 ms exposure averages over many mode-1
@@ -764,7 +823,6 @@ def test_sample_truth_tables_are_classified(stem):
 
 @pytest.fixture(scope="module")
 def processed_samples(tmp_path_factory):
-    process = pytest.importorskip("actintrack.process")
     results = {}
     for stem in SAMPLES:
         movie = SAMPLE_DIR / f"{stem}.tif"
@@ -795,7 +853,6 @@ def test_rendered_movies_are_classified_like_their_truth(processed_samples, stem
 
 
 def _simulate_tables(mubar_over_c, duration, lp_over_l, seed):
-    simulation = pytest.importorskip("simulation")
     c = 15.0
     params = simulation.SimulationParams(
         mubar=mubar_over_c * c, lp_over_L=lp_over_l, c=c, n_points=32, duration=duration,
@@ -847,7 +904,6 @@ def test_real_movies_without_flow_give_no_complete_turn(tmp_path, name):
     movie = REAL_DIR / f"{name}.tif"
     if not movie.exists():
         pytest.skip(f"{movie} is absent (the shared real-data folder is not mounted)")
-    process = pytest.importorskip("actintrack.process")
     res = process.process_movie(movie, out=tmp_path, quiet=True, overlay=False)
     turns = classify_turns(res.frames, res.centerlines)
     assert list(turns.columns) == TURNS_COLUMNS + TURN_EXTRA_COLUMNS
@@ -862,8 +918,6 @@ def test_rendered_s_turn_movie_is_classified_s(tmp_path):
     # and run through the whole image pipeline must come out as one S turn,
     # as its exact truth does; the U-versus-S decision rests on the fold count
     # measured on image centrelines.
-    process = pytest.importorskip("actintrack.process")
-    render = pytest.importorskip("actintrack.render")
     seq = s_turn_sequence(length=16.0, radius=0.8, speed=1.5, d_strain=0.2)
     strains = np.array([g for g, _ in seq])
     shapes = [r - shape.center_of_mass(r) for _, r in seq]
@@ -887,8 +941,6 @@ def test_rendered_partial_u_and_s_movies_are_classified_as_partial(tmp_path, kin
     # and traced by process: the frames seen decide the regime (one fold
     # travelling; two folds running in from both ends), and the turn stays
     # marked partial.
-    process = pytest.importorskip("actintrack.process")
-    render = pytest.importorskip("actintrack.render")
     if kind == "U":
         seq = u_turn_sequence(length=16.0, radius=0.8, speed=1.5, d_strain=0.2)[:60]  # ends mid-travel (event: 38-77)
         expected_reason = "partial_end"
