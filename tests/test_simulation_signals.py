@@ -89,5 +89,7 @@ def test_an_in_process_sweep_exits_143_soon_after_sigterm(tmp_path):
     text = stderr.decode()
     assert proc.returncode == 143, f"rc {proc.returncode} after {waited:.1f} s: {text[-3000:]}"
     assert "terminated" in text.lower(), text[-3000:]
-    # a slice is 0.2 s of stepping; 5 s leaves room for cleanup on busy shared cores
-    assert waited < 5.0, f"SIGTERM took {waited:.1f} s to stop the run"
+    # A slice is 0.2 s of stepping, so an idle machine stops in under a second; 15 s leaves
+    # room for loading numba's cache and the cleanup on busy 2-core CI machines and still
+    # fails the old behaviour (> 60 s in CI, > 5 min here).
+    assert waited < 15.0, f"SIGTERM took {waited:.1f} s to stop the run"
