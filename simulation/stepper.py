@@ -131,28 +131,53 @@ def resolved_projector(n_points: int, c: float, dt: float, rate: float | None):
     return np.ascontiguousarray(basis.T @ basis), int(len(keep))
 
 
-_HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name))
+_WATCHED_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name))
 
 
-@contextlib.contextmanager
-def _signals_held():
-    """Hold SIGINT and SIGTERM back during one compiled call; deliver them when it returns.
+class _StopRequested(BaseException):
+    """Raised by :class:`_signals_watched`'s handler to stop a compiled call (or its compile)."""
 
-    Python cannot run a signal handler inside compiled code anyway, and one
-    that runs at the edge of the call (numba checks for pending signals while
-    it boxes the results, or while it compiles the kernel on the first call)
-    raises inside numba: "returned a result with an exception set", "no
-    compiled object yet", an internal error instead of exit 130 / 143. Held
-    back, the signal is handled right after the call, between slices.
+
+class _signals_watched:
+    """Around one compiled call: a SIGINT or SIGTERM stops it, and reaches the usual handler.
+
+    Python cannot run a handler inside compiled code; one that raises at the
+    edge of the call (while numba boxes the results) or while numba compiles
+    the kernel comes out of numba as an internal error ("returned a result
+    with an exception set", "no compiled object yet"), not as exit 130 / 143.
+    So during the call the handler records the signal and stops the call (a
+    compile is Python code and may take a minute on busy cores); on the way
+    out, whatever numba raised, the recorded signal is delivered again to
+    the handler installed before (the command line's), whose exception then
+    replaces numba's. Signals are not blocked: a blocked SIGTERM waited for
+    the whole compile.
     """
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+
+    def __enter__(self):
+        import threading
+
+        self.received: list[int] = []
+        self.previous = {}
+        if threading.current_thread() is not threading.main_thread():
+            return self  # only the main thread may install handlers (and receives the signals)
+        self.armed = True
+        self.previous = {s: signal.getsignal(s) for s in _WATCHED_SIGNALS}
+        for s in _WATCHED_SIGNALS:
+            signal.signal(s, self._record)
+        return self
+
+    def _record(self, signum, frame):
+        self.received.append(signum)
+        if self.armed:
+            raise _StopRequested
+
+    def __exit__(self, exc_type, exc, tb):
+        self.armed = False
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+        if self.received:
+            signal.raise_signal(self.received[0])  # the usual handler raises (KeyboardInterrupt, Terminated)
+        return False
 
 
 class GaussianNoise:
@@ -285,7 +310,7 @@ class Integrator:
                 while start < chunk:
                     piece = min(chunk - start, self._slice_steps())
                     tic = time.perf_counter()
-                    with _signals_held():
+                    with _signals_watched():
                         q_new, self._thermal, self._increment, steps, status = kernels.advance_brownian(
                             q, self._thermal, self._increment, piece, self.dt, self.kT,
                             w1[start:start + piece], w2[start:start + piece], wt[start:start + piece],
@@ -306,7 +331,7 @@ class Integrator:
                     have_prev = self._q_prev is not None
                     q_prev = self._q_prev if have_prev else q.copy()
                     tic = time.perf_counter()
-                    with _signals_held():
+                    with _signals_watched():
                         q_new, q_prev, steps, status = kernels.advance_deterministic(
                             q, q_prev, have_prev, piece, self.dt, self.joint_limit, self.turn_limit, *args)
                     self._record_speed(steps, time.perf_counter() - tic)
