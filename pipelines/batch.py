@@ -196,33 +196,6 @@ def _nanmedian(values) -> float:
     return float(np.median(v)) if v.size else float("nan")
 
 
-def _turn_physics(turns, frames, settings: MovieSettings, length_um: float):
-    """Per-turn local shear rate (median |du/dy| over the turn's frames) and the numbers that follow from it."""
-    import numpy as np
-
-    from actintrack.shear import elasto_viscous_number
-
-    interest = frames[frames["filament"] == 0]
-    frame_no = interest["frame"].to_numpy()
-    rate = np.abs(interest["shear_rate_s"].to_numpy(float))
-    rates = []
-    for a, b in zip(turns["frame_start"].to_numpy(), turns["frame_end"].to_numpy()):
-        inside = (frame_no >= a) & (frame_no <= b)
-        rates.append(_nanmedian(rate[inside]))
-    rates = np.asarray(rates, dtype=float)
-    physics = settings.physics
-    numbers = elasto_viscous_number(np.full(len(turns), length_um), rates, physics.viscosity_pa_s, physics.lp_um,
-                                    physics.temperature_c, physics.diameter_nm, physics.sigma_length_um,
-                                    settings.flow.sigma_shear_rate_s)
-    out = turns.copy()
-    out["length_um"] = length_um
-    out["lp_over_l"] = physics.lp_um / length_um if length_um > 0 else np.nan
-    out["shear_rate_s"] = rates
-    for name in ("mubar", "mubar_err", "c", "mubar_over_c", "mubar_over_c_err"):
-        out[name] = np.asarray(getattr(numbers, name), dtype=float) * np.ones(len(turns))
-    return out
-
-
 def _quality_flags(summary: dict) -> list[str]:
     flags = []
     if not summary["ok_fraction"] >= 0.8:
@@ -304,7 +277,7 @@ def _thumbnail(settings: MovieSettings, frames, centerlines, turns, meta, path: 
 
 
 def process_campaign_movie(context: TaskContext) -> dict:
-    """The task of one movie: process it (or reuse its image stages), add the flow columns, classify its turns.
+    """The task of one movie: process it (both stages), or rerun only the physics stage on a reused image stage.
 
     Writes into ``context.workdir``: the ``process`` outputs (frames with the flow
     columns, centrelines, overlay, observables figure), ``<stem>_turns.csv``
@@ -342,6 +315,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
         frames, centerlines, meta, turns = result.frames, result.centerlines, dict(result.meta), result.turns
         image_stages = "computed"
         frames_path = Path(result.paths["frames"])
+        turns_path = Path(result.paths["turns"]) if "turns" in result.paths else None
     else:
         # Only the physics stage again, on the earlier run's image-stage tables.
         frames, centerlines, meta = reused
@@ -352,6 +326,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
         frames, turns = physical.frames, physical.turns
         meta.update(physical.meta)
         frames_path = tables.write_table(frames, workdir / f"{stem}_frames.csv", parquet)
+        turns_path = tables.write_table(turns, workdir / f"{stem}_turns.csv", parquet)
         image_stages = "reused"
     if meta["input"].get("checksum") != params["movie"]["checksum"]:
         raise ActintrackError(f"{movie}: the file changed while the campaign ran (checksum differs); run again")
@@ -367,10 +342,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
     lengths = ok["length_um"].to_numpy(float)
     lengths = lengths[np.isfinite(lengths)]
     length = float(np.median(lengths)) if lengths.size else float("nan")
-    turns = _turn_physics(turns, frames, settings, length)
-
-    # The turns gain the campaign's per-turn columns (local shear rate, mubar): written once more.
-    turns_path = tables.write_table(turns, workdir / f"{stem}_turns.csv", parquet)
+    # The physics stage wrote the turns once, with their local shear rate and mubar.
 
     frame_interval = meta["calibration"].get("frame_interval_s")
     n_frames = int(len(interest))

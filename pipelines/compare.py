@@ -333,7 +333,9 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
         if not np.all(np.isfinite(time_s)):
             raise ActintrackError(f"{movie_path}: no frame interval in the file; give frame_interval (s)",
                                   parameter="frame_interval")
-        exp_frames["strain"] = abs(rate) * time_s
+        # process wrote the strain (its constant |rate| integrated over time_s): used as it is, not recomputed.
+        if not np.all(np.isfinite(pd.to_numeric(exp_frames["strain"], errors="coerce").to_numpy(dtype=float))):
+            raise ActintrackError(f"{movie_path}: process wrote no strain for some frames", parameter="frame_interval")
         mirrored = rate < 0
         if mirrored:
             exp_frames, exp_lines = _mirror(exp_frames, exp_lines)

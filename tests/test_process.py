@@ -487,6 +487,35 @@ def test_sample_movies_write_turns_with_the_right_regime(tmp_path, stem, regime)
         assert complete["strain_start"].isna().all()
 
 
+def test_turns_table_is_written_once_with_each_turns_shear_rate_and_mubar(tmp_path, monkeypatch):
+    # The physics stage gives the turns their local shear rate and mubar, so process writes the final
+    # turns table once (batch no longer rewrites it to add them).
+    from actintrack.shear import elasto_viscous_number
+
+    movie = SAMPLE_DIR / "tumbling_rod.tif"
+    if not movie.exists():
+        pytest.skip(f"{movie} is absent (sample_data/make_samples.py makes it)")
+    rate = json.loads((SAMPLE_DIR / "tumbling_rod_truth_meta.json").read_text())["shear_rate_s"]
+    writes = []
+    original = tables.write_table
+    monkeypatch.setattr(tables, "write_table", lambda df, path, *a, **k: writes.append(Path(path).name)
+                        or original(df, path, *a, **k))
+    result = process_movie(movie, out=tmp_path, quiet=True, overlay=False, shear_rate_s=rate)
+    assert writes.count("tumbling_rod_turns.csv") == 1
+    turns = pd.read_csv(tmp_path / "tumbling_rod_turns.csv")
+    assert {"length_um", "lp_over_l", "shear_rate_s", "mubar", "mubar_over_c"} <= set(turns.columns)
+    assert len(turns) >= 1
+    ok = result.frames[(result.frames["filament"] == 0) & (result.frames["status"] == "ok")]
+    length = float(np.median(ok["length_um"]))
+    # a constant rate: every turn's local rate is that rate, and mubar follows from it and the median length
+    # (the table goes through CSV text: 1e-9 relative covers the printed digits)
+    assert np.allclose(turns["shear_rate_s"], abs(rate), rtol=1e-12)
+    assert np.allclose(turns["length_um"], length, rtol=1e-9)
+    expected = elasto_viscous_number(length, abs(rate))
+    assert np.allclose(turns["mubar"], expected.mubar, rtol=1e-9)
+    assert np.allclose(turns["mubar_over_c"], expected.mubar_over_c, rtol=1e-9)
+
+
 def test_pixel_units_skip_turns_and_say_so(tmp_path):
     path, _ = rod_movie(tmp_path)
     bare = tmp_path / "bare.tif"
