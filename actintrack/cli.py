@@ -105,7 +105,9 @@ def describe_failure(exc: BaseException, args=None) -> tuple[int, str]:
         where = f"{where}: " if where is not None else ""
         if exc.filename2 is not None:
             where = f"{exc.filename} -> {exc.filename2}: "
-        return 2, f"{where}{what}; {advice}"
+        from .commands._options import as_flags
+
+        return 2, f"{where}{what}; {as_flags(advice, 'out')}"
     if isinstance(exc, MemoryError):
         return INTERNAL_ERROR, "out of memory; process fewer frames (--frames) or a smaller problem"
     return INTERNAL_ERROR, (f"internal error: {type(exc).__name__}: {exc} (rerun with --debug for the "

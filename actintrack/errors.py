@@ -61,19 +61,23 @@ class Terminated(BaseException):
 
 # What an OSError means to a user, and what to do about it (the command line's one line).
 _OS_ERRORS = {
-    _errno.ENOSPC: ("no space left on the device (disk full)", "free some space or choose another --out"),
-    _errno.EDQUOT: ("disk quota exceeded (disk full for you)", "free some space or choose another --out"),
-    _errno.EACCES: ("permission denied", "choose a folder you can write to (--out) or check the file's permissions"),
-    _errno.EPERM: ("operation not permitted", "choose a folder you can write to (--out)"),
-    _errno.EROFS: ("read-only file system", "choose a writable folder for --out"),
+    _errno.ENOSPC: ("no space left on the device (disk full)", "free some space or choose another output folder (out)"),
+    _errno.EDQUOT: ("disk quota exceeded (disk full for you)", "free some space or choose another output folder (out)"),
+    _errno.EACCES: ("permission denied", "choose a folder you can write to (out) or check the file's permissions"),
+    _errno.EPERM: ("operation not permitted", "choose a folder you can write to (out)"),
+    _errno.EROFS: ("read-only file system", "choose a writable folder (out)"),
     _errno.ENOENT: ("no such file or folder", "check the path"),
-    _errno.EEXIST: ("already exists", "choose another --out"),
-    _errno.ENOTDIR: ("a part of the path is a file, not a folder", "check the path (--out names a folder)"),
+    _errno.EEXIST: ("already exists", "choose another output folder (out)"),
+    _errno.ENOTDIR: ("a part of the path is a file, not a folder", "check the path (out names a folder)"),
     _errno.EISDIR: ("is a folder, expected a file", "give the file's path"),
     _errno.ENAMETOOLONG: ("file name too long", "choose a shorter path"),
 }
 
 
 def os_error_text(exc: OSError) -> tuple[str, str]:
-    """``(what happened, what to do)`` for an ``OSError``, in words a user acts on."""
-    return _OS_ERRORS.get(exc.errno, (exc.strerror or str(exc), "check the path and --out"))
+    """``(what happened, what to do)`` for an ``OSError``, in words a user acts on.
+
+    The advice names the output folder's parameter ``out``; the command line
+    shows it as ``--out`` (:func:`actintrack.commands._options.as_flags`).
+    """
+    return _OS_ERRORS.get(exc.errno, (exc.strerror or str(exc), "check the path and the output folder (out)"))

@@ -348,13 +348,16 @@ class Movie:
         text = f"{'' if frames.start is None else frames.start}:{'' if frames.stop is None else frames.stop}"
         step = 1 if frames.step is None else frames.step
         if step <= 0:
-            raise ActintrackError(f"{self.path}: --frames {text}: the step must be positive, got {step}")
+            raise ActintrackError(f"{self.path}: frames {text}: the step must be positive, got {step}",
+                                  parameter="frames")
         start = 0 if frames.start is None else frames.start + (n if frames.start < 0 else 0)
         stop = n if frames.stop is None else frames.stop + (n if frames.stop < 0 else 0)
         if not (0 <= start <= n and 0 <= stop <= n):
-            raise ActintrackError(f"{self.path}: --frames {text} is outside the movie's {n} frames (0:{n})")
+            raise ActintrackError(f"{self.path}: frames {text} is outside the movie's {n} frames (0:{n})",
+                                  parameter="frames")
         if start >= stop:
-            raise ActintrackError(f"{self.path}: --frames {text} selects no frames of the movie's {n} frames")
+            raise ActintrackError(f"{self.path}: frames {text} selects no frames of the movie's {n} frames",
+                                  parameter="frames")
         return range(start, stop, step)
 
     def iter_frames(self, frames: slice | None = None):
@@ -501,14 +504,14 @@ def movie_summary(movie: Movie) -> dict:
 
 # -- opening -------------------------------------------------------------------
 def _check_options(path, channel, pixel_size, frame_interval, pixel_units, z):
-    for option, value in (("--pixel-size", pixel_size), ("--frame-interval", frame_interval)):
+    for option, value in (("pixel_size", pixel_size), ("frame_interval", frame_interval)):
         if value is not None and not (math.isfinite(value) and value > 0):
-            raise ActintrackError(f"{option} {value}: must be a positive number")
+            raise ActintrackError(f"{option} {value}: must be a positive number", parameter=option)
     if pixel_size is not None and pixel_units:
-        raise ActintrackError("--pixel-size and --pixel-units: give one or the other, not both")
-    for option, value in (("--channel ", channel), ("z=", z)):
+        raise ActintrackError("pixel_size and pixel_units: give one or the other, not both", parameter="pixel_size")
+    for option, value in (("channel", channel), ("z", z)):
         if value is not None and (not isinstance(value, (int, np.integer)) or value < 0):
-            raise ActintrackError(f"{option}{value}: must be a whole number, 0 or more")
+            raise ActintrackError(f"{option} {value}: must be a whole number, 0 or more", parameter=option)
     if not path.exists():
         raise ActintrackError(f"{path}: no such file")
     if path.is_dir():
@@ -637,12 +640,13 @@ def _plan_layout(path: Path, series, channel: int | None, z: int | None, contigu
         i, ax, n = channels[0]
         what = "channels" if ax == "C" else "colour samples (RGB)"
         if channel is None:
-            raise ActintrackError(f"{path}: {n} {what}; choose one with --channel 0 to {n - 1}")
+            raise ActintrackError(f"{path}: {n} {what}; choose one with channel 0 to {n - 1}", parameter="channel")
         if channel >= n:
-            raise ActintrackError(f"--channel {channel}: {path} has {n} {what} (0 to {n - 1})")
+            raise ActintrackError(f"channel {channel}: {path} has {n} {what} (0 to {n - 1})", parameter="channel")
         selection[i] = int(channel)
     elif channel not in (None, 0):
-        raise ActintrackError(f"--channel {channel}: {path} has a single channel (only --channel 0 applies)")
+        raise ActintrackError(f"channel {channel}: {path} has a single channel (only channel 0 applies)",
+                              parameter="channel")
 
     planes = [(i, n) for i, ax, n in extra if ax == "Z"]
     if z is not None:
@@ -841,16 +845,17 @@ def _resolve_calibration(path, found: _FileCalibration, pixel_size, frame_interv
         if y is not None and abs(y - found.pixel_size_um) > _SQUARE_PIXEL_RTOL * found.pixel_size_um:
             raise ActintrackError(f"{path}: pixels are not square in the file's metadata "
                                   f"(x {found.pixel_size_um:g} um, y {y:g} um); resample the movie, "
-                                  "or give --pixel-size UM to treat them as square")
+                                  "or give pixel_size UM to treat them as square", parameter="pixel_size")
         size, size_source = found.pixel_size_um, "file"
     elif pixel_units:
         size, size_source = None, "none"
     elif found.unknown_unit:
         raise ActintrackError(f"{path}: the length unit {found.unit!r} in the file's metadata is not understood; "
-                              "give --pixel-size UM (or --pixel-units to report lengths in pixels)")
+                              "give pixel_size UM (or pixel_units to report lengths in pixels)",
+                              parameter="pixel_size")
     else:
-        raise ActintrackError(f"{path}: no pixel size in the file's metadata; give --pixel-size UM "
-                              "(or --pixel-units to report lengths in pixels)")
+        raise ActintrackError(f"{path}: no pixel size in the file's metadata; give pixel_size UM "
+                              "(or pixel_units to report lengths in pixels)", parameter="pixel_size")
     if frame_interval is not None:
         interval, interval_source = float(frame_interval), "command line"
     elif found.frame_interval_s is not None:

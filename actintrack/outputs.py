@@ -350,7 +350,7 @@ def _remove(path: Path) -> None:
 def _unwritable(out: Path, exc: OSError) -> ActintrackError:
     what, advice = os_error_text(exc)
     where = f" ({exc.filename})" if exc.filename and Path(exc.filename) != out else ""
-    return ActintrackError(f"{out}: cannot write the output folder: {what}{where}; {advice}")
+    return ActintrackError(f"{out}: cannot write the output folder: {what}{where}; {advice}", parameter="out")
 
 
 def _clean_leftovers(out: Path) -> None:

@@ -131,7 +131,8 @@ class PersistenceParams:
         """Raise :class:`ActintrackError` for values no analysis can use."""
         if self.modes is not None:
             if len(self.modes) == 0 or any(int(m) != m or m < 1 for m in self.modes):
-                raise ActintrackError(f"--modes {self.modes!r}: expected positive whole numbers, e.g. 1:6 or 1,2,3")
+                raise ActintrackError(f"modes {self.modes!r}: expected positive whole numbers, e.g. 1:6 or 1,2,3",
+                                      parameter="modes")
         if int(self.max_mode) != self.max_mode or self.max_mode < 1:
             raise ActintrackError(f"max_mode {self.max_mode!r}: must be a positive whole number")
         positive = {"min_half_wavelength_um": self.min_half_wavelength_um,
@@ -143,7 +144,7 @@ class PersistenceParams:
             if not (math.isfinite(value) and value > 0):
                 raise ActintrackError(f"{name} {value!r}: must be a positive number")
         if not (math.isfinite(self.min_length_um) and self.min_length_um >= 0):
-            raise ActintrackError(f"--min-length-um {self.min_length_um!r}: must be a number >= 0")
+            raise ActintrackError(f"min_length_um {self.min_length_um!r}: must be a number >= 0", parameter="min_length_um")
         if not 0 <= self.min_signal_fraction < 1:
             raise ActintrackError(f"min_signal_fraction {self.min_signal_fraction!r}: must be in [0, 1)")
         if not 0 < self.confidence < 1:
@@ -554,7 +555,7 @@ def _measure(track: _Track, params: PersistenceParams) -> _Measured | str:
         lengths = np.array([shape.contour_length(r) for r in curves])
     median = float(np.median(lengths))
     if median < params.min_length_um:
-        return f"shorter than --min-length-um ({median:.3g} < {params.min_length_um:g} um)"
+        return f"shorter than min_length_um ({median:.3g} < {params.min_length_um:g} um)"
     keep = np.abs(lengths / median - 1) <= params.max_length_deviation
     dropped["length_outlier"] = int((~keep).sum())
     frames = [f for f, k in zip(frames, keep) if k]
@@ -915,7 +916,9 @@ def estimate_persistence(centerlines, *, params: PersistenceParams | None = None
             measured.append(m)
     if not measured:
         reasons = "; ".join(f"filament {k}: {v}" for k, v in list(skipped.items())[:3])
-        raise ActintrackError(f"no usable filament in the centrelines ({reasons or 'empty input'})")
+        # a reason may name min_length_um: the command line shows it as its flag
+        raise ActintrackError(f"no usable filament in the centrelines ({reasons or 'empty input'})",
+                              parameter="min_length_um")
     if skipped:
         warnings.append(f"{len(skipped)} filament(s) left out: "
                         + "; ".join(f"{k}: {v}" for k, v in list(skipped.items())[:5])
@@ -1046,11 +1049,11 @@ def estimate_persistence(centerlines, *, params: PersistenceParams | None = None
         rows["used"] = chosen & rows["admissible"] & ~rows["attenuated"]
         weak = rows[rows["used"] & (rows["signal_fraction"] < params.min_signal_fraction)]
         if len(weak):
-            warnings.append(f"--modes: mode(s) {sorted(set(weak['n'].astype(int)))} lie at or below the "
+            warnings.append(f"modes: mode(s) {sorted(set(weak['n'].astype(int)))} lie at or below the "
                             f"noise floor in some filaments (signal fraction < {params.min_signal_fraction:g})")
         unresolved = sorted(set(rows.loc[chosen & ~rows["admissible"], "n"].astype(int)))
         if unresolved:
-            warnings.append(f"--modes: mode(s) {unresolved} not resolved in some filaments (L/n < "
+            warnings.append(f"modes: mode(s) {unresolved} not resolved in some filaments (L/n < "
                             f"{params.min_half_wavelength_um:g} um or too few points) and not used there")
         overall = _fit_lp_fixed_floor(rows[rows["used"]], joint, params.confidence)
     used = rows[rows["used"]]

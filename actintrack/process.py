@@ -544,7 +544,8 @@ def _image_stage(movie, indices, params: ProcessParams, cal: _Calibrate, quiet: 
     if not run.tracker.tracks:
         raise ActintrackError(
             f"{path}: no filament found in frames {_frames_text(indices)} ({len(indices)} frames); "
-            "check the segmentation options (--threshold, --blur-sigma, --min-object-px) or the --channel")
+            "check the segmentation options (threshold, blur_sigma_px, min_object_px) or the channel",
+            parameter=("threshold", "blur_sigma_px", "min_object_px", "channel"))
     select_rc = None if params.select_xy_um is None else cal.point_to_rc(params.select_xy_um)
     chosen = select_filament(run.tracker.tracks, select_rc)
     mapping = renumber_tracks(run.tracker.tracks, chosen)

@@ -263,7 +263,8 @@ def read_sweep_turns(sweep_dir) -> "pd.DataFrame":
             runs = read_table(path)
             break
     else:
-        raise ActintrackError(f"--sweep {folder}: no sweep_runs.csv in it (the folder of an 'actintrack sweep' run)")
+        raise ActintrackError(f"sweep {folder}: no sweep_runs.csv in it (the folder of an 'actintrack sweep' run)",
+                              parameter="sweep")
     needed = ("run_status", "regime", "mubar_over_c", "lp_over_l")
     missing = [c for c in needed if c not in runs]
     if missing:

@@ -531,11 +531,12 @@ def load_cluster_config(path, kind: str) -> tuple[dict, dict]:
 def _jobqueue_cluster(kind: str, cluster_config, workers: int | None):
     kind = str(kind).lower()
     if kind not in CLUSTER_KINDS:
-        raise ActintrackError(f"--cluster {kind!r}: choose one of {', '.join(CLUSTER_KINDS)}")
+        raise ActintrackError(f"cluster {kind!r}: choose one of {', '.join(CLUSTER_KINDS)}", parameter="cluster")
     try:
         import dask_jobqueue
     except ImportError:
-        raise ActintrackError(f"--cluster {kind} needs dask-jobqueue, which is not installed: {_INSTALL_HINT}") from None
+        raise ActintrackError(f"cluster {kind} needs dask-jobqueue, which is not installed: {_INSTALL_HINT}",
+                              parameter="cluster") from None
     kwargs, scaling = load_cluster_config(cluster_config, kind) if cluster_config else ({}, {})
     cls = getattr(dask_jobqueue, CLUSTER_KINDS[kind])
     try:
@@ -578,17 +579,18 @@ def open_client(workers: int | None = None, scheduler: str | None = None, cluste
     from distributed import Client, LocalCluster
 
     if scheduler and cluster:
-        raise ActintrackError("give either --scheduler or --cluster, not both")
+        raise ActintrackError("give either scheduler or cluster, not both", parameter=("scheduler", "cluster"))
     if scheduler:
         if workers:
-            raise ActintrackError("--workers applies to a local or batch cluster, not to --scheduler "
-                                  "(the running cluster has its own workers)")
+            raise ActintrackError("workers applies to a local or batch cluster, not to scheduler "
+                                  "(the running cluster has its own workers)", parameter=("workers", "scheduler"))
         if not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://", str(scheduler)):
-            raise ActintrackError(f"--scheduler {scheduler!r}: expected an address like tcp://host:8786")
+            raise ActintrackError(f"scheduler {scheduler!r}: expected an address like tcp://host:8786",
+                                  parameter="scheduler")
         try:
             client = Client(str(scheduler), timeout="20s")
         except (OSError, TimeoutError) as exc:
-            raise ActintrackError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+            raise ActintrackError(f"scheduler {scheduler}: cannot connect ({exc})", parameter="scheduler") from None
         try:
             yield client, f"scheduler {scheduler}"
         finally:
@@ -636,7 +638,8 @@ def _exclusive(out_dir: Path):
             fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             raise ActintrackError(f"{out_dir}: another run is writing into this folder "
-                                  "(wait for it to finish, or use another --out)") from None
+                                  "(wait for it to finish, or use another output folder, out)",
+                                  parameter="out") from None
         handle.seek(0)
         handle.truncate()
         handle.write(f"{socket.gethostname()} {os.getpid()} {_utc_now()}\n")
@@ -655,7 +658,7 @@ def _finished(out: Path, results_dir: str, task: Task) -> dict | None:
 
 def _check_options(workers, retries):
     if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 0):
-        raise ActintrackError(f"--workers {workers!r}: must be a whole number >= 0")
+        raise ActintrackError(f"workers {workers!r}: must be a whole number >= 0", parameter="workers")
     if isinstance(retries, bool) or int(retries) != retries or retries < 0:
         raise ActintrackError(f"retries {retries!r}: must be a whole number >= 0")
 

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from _killing import result_folders, sigkill_after_results
 
+from actintrack.commands._options import as_flags
 from actintrack.errors import ActintrackError
 from pipelines import execution
 from pipelines.execution import (
@@ -233,8 +234,10 @@ def test_bad_requests_are_one_line_errors(tmp_path):
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, scheduler="tcp://127.0.0.1:1", cluster="slurm")
     with pytest.raises(ActintrackError, match="expected an address"):
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, scheduler="localhost:8786")
-    with pytest.raises(ActintrackError, match="--workers"):
+    with pytest.raises(ActintrackError, match="workers") as excinfo:
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, workers=-1)
+    # the library names its parameter; the command line shows the flag
+    assert "--workers" in as_flags(str(excinfo.value), excinfo.value.parameter)
     with pytest.raises(ActintrackError, match="choose one of"):
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, cluster="condor")
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import tifffile
 
+from actintrack.commands._options import as_flags
 from actintrack.errors import ActintrackError
 from actintrack.io import Calibration, movie_summary, read_movie
 
@@ -91,7 +92,9 @@ def test_imagej_tzcyx_channel_and_plane_selection(tmp_path, compression):
     with pytest.raises(ActintrackError) as excinfo:
         read_movie(path, channel=2, z=0)
     message = assert_one_line_error(excinfo, path)
-    assert "--channel 2" in message and "2 channels" in message
+    # the library names its parameter; the command line shows the flag
+    assert "channel 2" in message and "2 channels" in message and "--channel" not in message
+    assert "--channel 2" in as_flags(message, excinfo.value.parameter)
     with pytest.raises(ActintrackError) as excinfo:
         read_movie(path, channel=0)
     assert "3 Z planes" in assert_one_line_error(excinfo, path)
@@ -267,7 +270,7 @@ def test_rgb_needs_a_channel(tmp_path, planar):
         tifffile.imwrite(path, rgb, photometric="rgb", metadata=None)
     with pytest.raises(ActintrackError) as excinfo:
         read_movie(path, pixel_units=True)
-    assert "--channel" in assert_one_line_error(excinfo, path)
+    assert "--channel" in as_flags(assert_one_line_error(excinfo, path), excinfo.value.parameter)
     with read_movie(path, channel=1, pixel_units=True) as movie:
         assert movie.shape == (3, 10, 12)
         np.testing.assert_array_equal(movie[2], rgb[2, :, :, 1])
@@ -311,8 +314,11 @@ def test_no_calibration_needs_pixel_size_or_pixel_units(tmp_path):
     tifffile.imwrite(path, movie_array((3, 8, 8)), photometric="minisblack", metadata=None)
     with pytest.raises(ActintrackError) as excinfo:
         read_movie(path)
-    assert str(excinfo.value) == (f"{path}: no pixel size in the file's metadata; give --pixel-size UM "
-                                  "(or --pixel-units to report lengths in pixels)")
+    assert str(excinfo.value) == (f"{path}: no pixel size in the file's metadata; give pixel_size UM "
+                                  "(or pixel_units to report lengths in pixels)")
+    assert as_flags(str(excinfo.value), excinfo.value.parameter) == (
+        f"{path}: no pixel size in the file's metadata; give --pixel-size UM "
+        "(or --pixel-units to report lengths in pixels)")
     with read_movie(path, pixel_size=0.1) as movie:
         cal = movie.calibration
         assert cal.pixel_size_um == 0.1 and cal.pixel_size_source == "command line"
@@ -358,7 +364,9 @@ def test_bad_option_values(tmp_path, kwargs, option):
     path = write_imagej(tmp_path / "ok.tif", movie_array((2, 8, 8)), "TYX")
     with pytest.raises(ActintrackError) as excinfo:
         read_movie(path, **kwargs)
-    assert option in str(excinfo.value) and "\n" not in str(excinfo.value)
+    # the library names the Python parameter, the command line shows the flag
+    assert option[2:].replace("-", "_") in str(excinfo.value) and "--" not in str(excinfo.value)
+    assert option in as_flags(str(excinfo.value), excinfo.value.parameter) and "\n" not in str(excinfo.value)
 
 
 def test_calibration_dict_round_trip_and_times():

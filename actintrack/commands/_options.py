@@ -208,6 +208,10 @@ FLAGS = {
     "y_from_velocity": "--y-from-velocity", "flow_direction": "--flow-direction",
     "gradient_sign": "--gradient-sign", "overlay_every": "--overlay-every",
     "seeds": "--seeds", "n_points": "--n", "seed": "--seed", "sim_strain": "--sim-strain",
+    "pixel_units": "--pixel-units", "channel": "--channel", "z": "--z", "out": "--out",
+    "threshold": "--threshold", "blur_sigma_px": "--blur-sigma", "min_object_px": "--min-object-px",
+    "modes": "--modes", "min_length_um": "--min-length-um",
+    "cluster": "--cluster", "scheduler": "--scheduler", "workers": "--workers", "sweep": "--sweep",
 }
 
 
@@ -216,7 +220,11 @@ def as_flags(message: str, parameter: str | None) -> str:
 
     Only messages that say which parameter they are about (``ActintrackError(...,
     parameter=...)``) are translated, so a campaign file's keys in an error about
-    that file stay as written.
+    that file stay as written. Names with an underscore are translated wherever
+    they stand (no English word has one); a plain word (``channel``, ``frames``,
+    ``out``) only where it is one of ``parameter`` (a name or a tuple of names),
+    and only its first occurrence, so that the words of the sentence stay words.
+    Paths are left alone.
 
     Examples
     --------
@@ -224,14 +232,31 @@ def as_flags(message: str, parameter: str | None) -> str:
     '--shear-rate and --flow-rate-nl-s: give one'
     >>> as_flags("viscosity_pa_s in file.toml", None)
     'viscosity_pa_s in file.toml'
+    >>> as_flags("a/frames.tif: frames 5:3 selects no frames of its 4", "frames")
+    'a/frames.tif: --frames 5:3 selects no frames of its 4'
+    >>> as_flags("scheduler and cluster: give one or the other", ("scheduler", "cluster"))
+    '--scheduler and --cluster: give one or the other'
     """
     import re
 
     if parameter is None:
         return message
-    names = sorted(FLAGS, key=len, reverse=True)
-    pattern = re.compile(r"(?<![\w-])(" + "|".join(map(re.escape, names)) + r")(?![\w])")
-    return pattern.sub(lambda m: FLAGS[m.group(1)], message)
+    named = {parameter} if isinstance(parameter, str) else set(parameter)
+    words = [n for n in FLAGS if "_" not in n and n in named]
+    names = sorted([n for n in FLAGS if "_" in n] + words, key=len, reverse=True)
+    # not inside a word, a flag or a path (a/frames.tif, frames_0/)
+    pattern = re.compile(r"(?<![\w./\\-])(" + "|".join(map(re.escape, names)) + r")(?![\w/\\]|\.\w)")
+    seen: set = set()
+
+    def flag(match) -> str:
+        name = match.group(1)
+        if "_" not in name:
+            if name in seen:
+                return name
+            seen.add(name)
+        return FLAGS[name]
+
+    return pattern.sub(flag, message)
 
 
 def default_out(input_path: Path, suffix: str = "_actintrack") -> Path:
