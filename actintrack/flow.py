@@ -110,7 +110,7 @@ class Physics:
         _not_negative("sigma_length_um", self.sigma_length_um)
         _not_negative("sigma_lp_um", self.sigma_lp_um)
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
@@ -204,7 +204,7 @@ class Flow:
         return ChannelGeometry(width_um=self.width_um, height_um=self.height_um, z_um=self.z_um,
                                flow_rate_nl_s=self.flow_rate_nl_s)
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     def validate(self) -> None:

@@ -844,7 +844,7 @@ def _meta(path, checksum, summary, calibration, indices, params, run, chosen, ma
         },
         "parameters": dataclasses.asdict(params),
         # What the run used (energy_kT, mubar): the records themselves, as in "parameters".
-        "physics": params.physics.as_dict(),
+        "physics": params.physics.to_dict(),
         "tracking": {
             "n_tracks": len(run.tracker.tracks),
             "filament_of_interest": {

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from . import defaults
+from .deprecation import deprecated_method
 from .errors import ActintrackError
 
 __all__ = [
@@ -547,8 +548,10 @@ class ElastoViscous:
     mubar_over_c: float
     mubar_over_c_err: float
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
 
 def _with_defaults(viscosity_pa_s, lp_um, temperature_c, diameter_nm, sigma_length_um, sigma_shear_rate_s):

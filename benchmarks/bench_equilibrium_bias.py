@@ -50,12 +50,12 @@ SEEDS = (1, 2, 3)
 STEPS = {1e-4: 1_500_000, 1e-3: 600_000, 1e-2: 300_000, 1e-1: 100_000, 1.0: 30_000}
 
 
-def measure(n_points: int, mobility: str, lp_over_L: float, dt_lambda: float, resolved_rate,
+def measure(n_points: int, mobility: str, lp_over_l: float, dt_lambda: float, resolved_rate,
             mobility_shape: str = "deterministic") -> dict:
     """Pooled relative biases over :data:`SEEDS`."""
     energy, energy_se, modes, modes_se = [], [], [], []
     for seed in SEEDS:
-        m = measure_equilibrium(n_points, C, mobility, lp_over_L, dt_lambda / LAMBDA_1, STEPS.get(dt_lambda, 300_000),
+        m = measure_equilibrium(n_points, C, mobility, lp_over_l, dt_lambda / LAMBDA_1, STEPS.get(dt_lambda, 300_000),
                                 max(1, int(round(5e-3 / dt_lambda))), seed=seed,
                                 resolved_rate=resolved_rate, mobility_shape=mobility_shape)
         energy.append(m.energy / m.energy_exact - 1.0)

@@ -65,7 +65,7 @@ OUTPUT_INTERVAL = 0.05
 
 
 def case(n_points: int, dt=None, seed: int = 1, strain: float = STRAIN, **kwargs) -> SimulationParams:
-    kwargs.setdefault("lp_over_L", LP_OVER_L)
+    kwargs.setdefault("lp_over_l", LP_OVER_L)
     return SimulationParams.from_geometry(20.0, 8.0, mubar=MUBAR, n_points=n_points, duration=strain,
                                           output_interval=OUTPUT_INTERVAL, seed=seed, dt=dt, **kwargs)
 
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
 
     # compile once outside the timings (cached on disk after the first run)
     t0 = time.perf_counter()
-    simulate(SimulationParams(mubar=100.0, lp_over_L=1.0, c=15.0, n_points=8, duration=0.01))
+    simulate(SimulationParams(mubar=100.0, lp_over_l=1.0, c=15.0, n_points=8, duration=0.01))
     simulate(SimulationParams(mubar=100.0, c=15.0, n_points=8, duration=0.01))
     print(f"warm-up (numba compile or cache load): {time.perf_counter() - t0:.1f} s")
     print(f"case: mubar = {MUBAR:.3g}, lp/L = {LP_OVER_L}, c = {case(64).slenderness:.4f} "
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
     ensemble(pairs, strain)
 
     # the same without noise (a perturbed straight filament at -5 degrees buckles and flips)
-    det = dict(lp_over_L=math.inf, initial_angle_deg=-5.0, perturbation=1e-2)
+    det = dict(lp_over_l=math.inf, initial_angle_deg=-5.0, perturbation=1e-2)
     coarse_d, wall_cd = timed(case(64, seed=args.seed, strain=20.0, **det))
     dt_d = coarse_d.info["dt"]
     fine_d, wall_fd = timed(case(64, dt=dt_d / factor, seed=args.seed, strain=20.0, **det))

@@ -107,7 +107,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         serial = run_tasks(tasks, func, root / "serial", workers=0, progress=False)
         t_serial = time.perf_counter() - t0
-        assert serial.ok, serial.as_dict()
+        assert serial.ok, serial.to_dict()
         per_task = [o.elapsed_s for o in serial.outcomes]
 
         # ---- local cluster
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             parallel = run_tasks(tasks, func, root / "dask", scheduler=address, progress=False)
             t_parallel = time.perf_counter() - t0
-            assert parallel.ok, parallel.as_dict()
+            assert parallel.ok, parallel.to_dict()
 
             noops = [Task(f"noop{i:04d}", {"i": i}) for i in range(args.noop_tasks)]
             t0 = time.perf_counter()

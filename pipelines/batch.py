@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from actintrack.deprecation import deprecated_method
 from actintrack.errors import ActintrackError
 
 from .execution import RunReport, Task, TaskContext, read_result, run_tasks, task_key, to_jsonable
@@ -126,7 +127,7 @@ def campaign_tasks(campaign: Campaign, out_dir) -> list[Task]:
                 # a missing stage record fails this movie only (its task reports it), not the campaign
                 checksum_stage = cache.checksum(stage_path)[0] if stage_path.is_file() else None
                 stage = {"path": str(stage_path), "checksum": checksum_stage}
-            record = settings.as_dict()
+            record = settings.to_dict()
             image_inputs = {"version": BATCH_TASK_VERSION, "checksum": checksum, "parquet": campaign.parquet,
                             **{k: record[k] for k in _IMAGE_KEYS if k in record},
                             "lp_um": record["physics"]["lp_um"]}  # energy_kT of the image stage
@@ -407,9 +408,9 @@ def process_campaign_movie(context: TaskContext) -> dict:
     meta.pop("written_utc", None)
     meta["outputs"] = outputs
     meta["out"] = params["previous"]  # the task's folder is renamed into place there when the task returns
-    meta["physics"] = {**physics.as_dict(), "shear_rate_s": movie_rate, "shear_source": settings.shear_source}
+    meta["physics"] = {**physics.to_dict(), "shear_rate_s": movie_rate, "shear_source": settings.shear_source}
     meta["turns"] = turn_params_dict(turn_params)
-    meta["batch"] = {"task": context.task.name, "task_key": context.task.key, "settings": settings.as_dict(),
+    meta["batch"] = {"task": context.task.name, "task_key": context.task.key, "settings": settings.to_dict(),
                      "stage": params.get("stage"), "image_key": params["image_key"], "image_stages": image_stages,
                      "version": BATCH_TASK_VERSION,
                      "summary": {k: v for k, v in summary.items() if k not in ("image_key",)}}
@@ -429,16 +430,18 @@ class BatchResult:
     files: dict
     notes: list
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         movies = self.movies
         keep = [c for c in ("movie", "run_status", "dominant_regime", "length_um", "shear_rate_s", "mubar",
                             "mubar_over_c", "lp_over_l", "n_complete_turns", "tumbling_frequency_hz", "quality",
                             "quality_flags", "error") if c in movies]
-        return to_jsonable({**self.report.as_dict(), "title": self.campaign.title,
+        return to_jsonable({**self.report.to_dict(), "title": self.campaign.title,
                             "n_movies": len(self.campaign),
                             "movies": movies[keep].to_dict(orient="records") if len(movies) else [],
-                            "fits": {k: v.as_dict() for k, v in self.fits.items()},
+                            "fits": {k: v.to_dict() for k, v in self.fits.items()},
                             "files": {k: str(v) for k, v in self.files.items()}, "notes": list(self.notes)})
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
 
 def run_batch(campaign: Campaign, out_dir=None, *, workers: int | None = None, scheduler: str | None = None,

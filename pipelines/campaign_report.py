@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from actintrack.deprecation import deprecated_method
 from actintrack.errors import ActintrackError
 
 from .execution import RunReport, Task, read_error, read_result, to_jsonable
@@ -57,8 +58,10 @@ class PowerLawFit:
     n: int
     x_name: str = "x"
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return to_jsonable(dataclasses.asdict(self))
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
 
 def fit_power_law(x, y, x_name: str = "x") -> PowerLawFit:
@@ -389,9 +392,9 @@ def write_campaign_outputs(out_dir, tasks: Sequence[Task], *, campaign: Campaign
             "c_used_for_theory_lines": c_used,
             "theory": _theory(c_used),
             "sweep": str(sweep_dir) if sweep_dir else None,
-            "tumbling_frequency_fits": {k: v.as_dict() for k, v in fits.items()},
+            "tumbling_frequency_fits": {k: v.to_dict() for k, v in fits.items()},
             "tumbling_frequency_definition": "complete turns / (frames processed x frame interval), per movie",
-            "report": report.as_dict() if report is not None else None,
+            "report": report.to_dict() if report is not None else None,
             "files": {k: Path(v).name for k, v in files.items()}, "notes": notes}
     files["meta"] = write_meta(out / f"{_STEM}_meta.json", meta)
     return files, movies, summary, fits, notes

@@ -19,6 +19,8 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from actintrack.deprecation import deprecated_method
 from actintrack.errors import ActintrackError
 from actintrack.flow import FLOW_FIELDS, PHYSICS_FIELDS, Flow, Physics, records_from_mapping
 
@@ -117,12 +119,14 @@ class MovieSettings:
         """How the shear rate is found (:data:`actintrack.flow.SHEAR_SOURCES`), ``none`` when it is not."""
         return self.flow.source or "none"
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return to_jsonable(dataclasses.asdict(self))
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
     @classmethod
     def from_dict(cls, record: Mapping) -> "MovieSettings":
-        """The settings of :meth:`as_dict` (a task's parameters) again."""
+        """The settings of :meth:`to_dict` (a task's parameters) again."""
         record = dict(record)
         record["flow"] = Flow(**record.get("flow") or {})
         record["physics"] = Physics(**record.get("physics") or {})

@@ -172,7 +172,7 @@ class MovieComparison:
     def summary(self) -> dict:
         """JSON-ready summary (what ``--json`` prints)."""
         out = {"input": str(self.movie), "out": str(self.out),
-               "matched": tables.to_jsonable(self.matched.as_dict()),
+               "matched": tables.to_jsonable(self.matched.to_dict()),
                "seeds": [s["seed"] for s in self.simulations], "mirrored": self.mirrored}
         out.update(self.comparison.summary())
         out["outputs"] = {k: str(v) for k, v in self.paths.items()}
@@ -363,7 +363,7 @@ def compare_movie(movie_path, *, flow: Flow | None = None, physics: Physics | No
 
         for k, s in enumerate(tqdm(seeds_list, desc="simulations", unit="run", disable=quiet, file=sys.stderr,
                                    leave=False)):
-            sp = SimulationParams(mubar=matched.mubar, lp_over_L=matched.lp_over_L, c=matched.c,
+            sp = SimulationParams(mubar=matched.mubar, lp_over_l=matched.lp_over_l, c=matched.c,
                                   n_points=params.n_points, duration=duration, output_interval=interval, seed=s,
                                   initial_angle_deg=math.degrees(chi0), initial_equilibrium=params.initial_equilibrium,
                                   mobility=params.mobility, length_um=length)
@@ -430,7 +430,7 @@ def _movie_meta(mc: MovieComparison, movie_path: Path) -> dict:
         "command": "compare",
         "input": {"path": str(movie_path.resolve()), "checksum": tables.file_checksum(movie_path)},
         "parameters": dataclasses.asdict(mc.params),
-        "matched": mc.matched.as_dict(),
+        "matched": mc.matched.to_dict(),
         "mirrored_negative_shear": mc.mirrored,
         "simulations": [{"label": s["label"], "seed": s["seed"], "params": s["params"].to_dict(),
                          "run": s["info"]} for s in mc.simulations],

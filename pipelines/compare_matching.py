@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from actintrack.deprecation import deprecated_method, deprecated_property
 from actintrack.errors import ActintrackError
 from actintrack.flow import Physics
 
@@ -29,7 +30,7 @@ __all__ = ["MatchedParameters", "measure_length", "shear_rate_from_channel", "ma
 class MatchedParameters:
     """The experiment's dimensionless numbers, with 1-sigma uncertainties.
 
-    Lengths in um, shear rate in 1/s, B in pN um^2; ``mubar``, ``c``, ``lp_over_L``
+    Lengths in um, shear rate in 1/s, B in pN um^2; ``mubar``, ``c``, ``lp_over_l``
     dimensionless. ``shear_source`` says where the shear rate came from
     (``{"kind": "given"}`` or the channel, flow rate and position).
     """
@@ -51,14 +52,18 @@ class MatchedParameters:
     c_err: float
     mubar_over_c: float
     mubar_over_c_err: float
-    lp_over_L: float
-    lp_over_L_err: float
+    lp_over_l: float
+    lp_over_l_err: float
     c_mode_threshold_mubar_over_c: float
     uturn_threshold_mubar_over_c: float
     expected_regime: str
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    as_dict = deprecated_method("to_dict", "as_dict")
+    #: Deprecated name of ``lp_over_l`` (one spelling: docs/vocabulary.md).
+    lp_over_L = deprecated_property("lp_over_l", "lp_over_L")
 
 
 # ---------------------------------------------------------------- experiment parameters
@@ -131,7 +136,7 @@ def match_parameters(length_um: float, length_err_um: float, length_n_frames: in
         viscosity_pa_s=params.viscosity_pa_s, lp_um=params.lp_um, diameter_nm=params.diameter_nm,
         temperature_c=params.temperature_c, bending_rigidity_pn_um2=b,
         mubar=ev.mubar, mubar_err=ev.mubar_err, c=ev.c, c_err=ev.c_err, mubar_over_c=ratio,
-        mubar_over_c_err=ev.mubar_over_c_err, lp_over_L=lp_over_l, lp_over_L_err=lp_over_l_err,
+        mubar_over_c_err=ev.mubar_over_c_err, lp_over_l=lp_over_l, lp_over_l_err=lp_over_l_err,
         c_mode_threshold_mubar_over_c=c1, uturn_threshold_mubar_over_c=c2, expected_regime=expected)
 
 
@@ -154,7 +159,7 @@ def parameters_table(matched: MatchedParameters) -> pd.DataFrame:
         ("elasto-viscous number mubar", m.mubar, m.mubar_err, ""),
         ("slenderness c", m.c, m.c_err, ""),
         ("mubar / c", m.mubar_over_c, m.mubar_over_c_err, ""),
-        ("lp / L", m.lp_over_L, m.lp_over_L_err, ""),
+        ("lp / L", m.lp_over_l, m.lp_over_l_err, ""),
         ("C-buckling threshold mubar/c (at c)", m.c_mode_threshold_mubar_over_c, float("nan"), ""),
         ("U-turn threshold mubar/c (J-shape model, at c)", m.uturn_threshold_mubar_over_c, float("nan"), ""),
     ]

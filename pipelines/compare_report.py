@@ -116,10 +116,10 @@ def phase_chart_figure(points, c: float | None = None, title: str | None = None,
     Parameters
     ----------
     points : list of dict
-        Each with ``mubar_over_c``, ``lp_over_L``, ``regimes`` (a list: one
+        Each with ``mubar_over_c``, ``lp_over_l``, ``regimes`` (a list: one
         marker per regime present, ``unclassified`` when empty), ``source``
         (``experiment``: filled, ``simulation``: open) and optional
-        ``mubar_over_c_err``, ``lp_over_L_err`` (drawn as error bars).
+        ``mubar_over_c_err``, ``lp_over_l_err`` (drawn as error bars).
     c : float, optional
         Slenderness of the theory lines (None: their large-c limits).
     sim_offset : float
@@ -131,7 +131,7 @@ def phase_chart_figure(points, c: float | None = None, title: str | None = None,
     rows = []
     for p in points:
         regimes = list(p.get("regimes") or []) or ["unclassified"]
-        y = p["lp_over_L"] * (sim_offset if p.get("source") == "simulation" else 1.0)
+        y = p["lp_over_l"] * (sim_offset if p.get("source") == "simulation" else 1.0)
         for regime in regimes:
             rows.append({"mubar_over_c": p["mubar_over_c"], "lp_over_l": y, "regime": regime,
                          "source": p.get("source", "experiment")})
@@ -139,7 +139,7 @@ def phase_chart_figure(points, c: float | None = None, title: str | None = None,
     from actintrack.plots import theory_thresholds
 
     xs = [p["mubar_over_c"] for p in points if math.isfinite(p["mubar_over_c"]) and p["mubar_over_c"] > 0]
-    ys = [p["lp_over_L"] for p in points if math.isfinite(p["lp_over_L"]) and p["lp_over_L"] > 0]
+    ys = [p["lp_over_l"] for p in points if math.isfinite(p["lp_over_l"]) and p["lp_over_l"] > 0]
     lines = list(theory_thresholds(c).values())
     # a window around the points that always shows both theory lines
     xlim = (min([0.4 * min(lines)] + [0.3 * x for x in xs]), max([2.5 * max(lines)] + [3.0 * x for x in xs]))
@@ -163,9 +163,9 @@ def phase_chart_figure(points, c: float | None = None, title: str | None = None,
         axis.set_major_formatter(FuncFormatter(plain))
         axis.set_minor_formatter(FuncFormatter(twos_and_fives))
     for p in points:
-        xerr, yerr = p.get("mubar_over_c_err"), p.get("lp_over_L_err")
+        xerr, yerr = p.get("mubar_over_c_err"), p.get("lp_over_l_err")
         if (xerr and math.isfinite(xerr)) or (yerr and math.isfinite(yerr)):
-            ax.errorbar([p["mubar_over_c"]], [p["lp_over_L"]], xerr=[[xerr or 0.0]], yerr=[[yerr or 0.0]],
+            ax.errorbar([p["mubar_over_c"]], [p["lp_over_l"]], xerr=[[xerr or 0.0]], yerr=[[yerr or 0.0]],
                         fmt="none", ecolor="black", elinewidth=1.0, capsize=3, zorder=2)
     ax.grid(alpha=0.25)
     if title:
@@ -380,7 +380,7 @@ def write_movie_report(mc, out_dir, stem: str, n_phases: int = 6, formats=("png"
     paths = {}
     report = HtmlReport(f"actintrack compare: {mc.movie.name}",
                         subtitle=f"experiment against {len(mc.simulations)} matched simulations "
-                                 f"(mubar = {matched.mubar:.4g}, c = {matched.c:.3g}, lp/L = {matched.lp_over_L:.3g})",
+                                 f"(mubar = {matched.mubar:.4g}, c = {matched.c:.3g}, lp/L = {matched.lp_over_l:.3g})",
                         footer=str(mc.movie))
 
     # --- verdict first
@@ -511,10 +511,10 @@ def _phase_points(mc) -> list:
 
     m = mc.matched
     return [
-        {"mubar_over_c": m.mubar_over_c, "lp_over_L": m.lp_over_L, "mubar_over_c_err": m.mubar_over_c_err,
-         "lp_over_L_err": m.lp_over_L_err, "regimes": list(regime_counts(mc.comparison.reference_turns)),
+        {"mubar_over_c": m.mubar_over_c, "lp_over_l": m.lp_over_l, "mubar_over_c_err": m.mubar_over_c_err,
+         "lp_over_l_err": m.lp_over_l_err, "regimes": list(regime_counts(mc.comparison.reference_turns)),
          "source": "experiment"},
-        {"mubar_over_c": m.mubar_over_c, "lp_over_L": m.lp_over_L,
+        {"mubar_over_c": m.mubar_over_c, "lp_over_l": m.lp_over_l,
          "regimes": list(regime_counts(mc.comparison.member_turns)), "source": "simulation"},
     ]
 

@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from actintrack.deprecation import deprecated_method
 from actintrack.errors import ActintrackError, NumericalError
 
 if TYPE_CHECKING:  # numpy and pandas are imported where used: `actintrack --help` stays fast
@@ -277,7 +278,7 @@ class RunReport:
     def failed(self) -> list[TaskOutcome]:
         return [o for o in self.outcomes if o.status == "failed"]
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         return {
             "out_dir": str(self.out_dir),
             "executor": self.executor,
@@ -288,6 +289,8 @@ class RunReport:
             "n_failed": self.n_failed,
             "failed": [{"name": o.name, "error": o.error} for o in self.failed],
         }
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
     def to_frame(self):
         """One row per task: name, key, status, attempts, elapsed_s, error, path."""

@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from actintrack.deprecation import deprecated_method
 from actintrack.errors import ActintrackError
 from actintrack.flow import Physics
 
@@ -340,7 +341,7 @@ def sweep_tasks(config: SweepConfig) -> list[Task]:
                 names.add(name)
                 simulation = {
                     "mubar": mbc * c,
-                    "lp_over_L": lp,
+                    "lp_over_l": lp,
                     "c": c,
                     "n_points": config.n_points,
                     "dt": config.dt,
@@ -431,10 +432,12 @@ class SweepResult:
     files: dict
     notes: list
 
-    def as_dict(self) -> dict:
-        return {**self.report.as_dict(), "n_runs": self.config.n_runs,
+    def to_dict(self) -> dict:
+        return {**self.report.to_dict(), "n_runs": self.config.n_runs,
                 "files": {k: str(v) for k, v in self.files.items()},
                 "points": to_jsonable(self.points.to_dict(orient="records")), "notes": list(self.notes)}
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
 
 def run_sweep(config: SweepConfig, out_dir, *, workers: int | None = None, scheduler: str | None = None,
@@ -813,7 +816,7 @@ def write_sweep_outputs(out_dir, tasks: Sequence[Task] | None = None, *, config:
     meta = {"sweep": dataclasses.asdict(config) if config is not None else None,
             "c_used": c, "theory": _theory_lines(c) if c else {},
             "n_tasks": len(tasks) if tasks is not None else None,
-            "report": report.as_dict() if report is not None else None,
+            "report": report.to_dict() if report is not None else None,
             "files": {k: Path(v).name for k, v in files.items()}, "notes": notes}
     files["meta"] = write_meta(out / f"{_STEM}_meta.json", meta)
     return files, runs, points, notes

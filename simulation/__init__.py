@@ -7,7 +7,7 @@ Euler-Bernoulli filament, local slender-body drag with slenderness
 with lengths in L and time in ``8 pi mu L^4 / B``.
 
 >>> from simulation import SimulationParams, simulate
->>> traj = simulate(SimulationParams(mubar=5e4, lp_over_L=2.0, c=15, n_points=32, duration=10))
+>>> traj = simulate(SimulationParams(mubar=5e4, lp_over_l=2.0, c=15, n_points=32, duration=10))
 >>> traj.frames_table().columns[:3].tolist()
 ['frame', 'time_s', 'strain']
 

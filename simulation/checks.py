@@ -66,7 +66,7 @@ class EquilibriumMeasurement:
         }
 
 
-def measure_equilibrium(n_points: int, c: float, mobility: str, lp_over_L: float, dt: float, n_steps: int,
+def measure_equilibrium(n_points: int, c: float, mobility: str, lp_over_l: float, dt: float, n_steps: int,
                         sample_every: int, seed: int = 0, n_modes: int = 4, ito_drift: bool = True,
                         separations=(0.25, 0.5, 1.0), rfd_directions: int = 1,
                         **integrator_options) -> EquilibriumMeasurement:
@@ -75,7 +75,7 @@ def measure_equilibrium(n_points: int, c: float, mobility: str, lp_over_L: float
     Parameters
     ----------
     n_points, c, mobility : model (the kernel regularisation is one segment)
-    lp_over_L : float
+    lp_over_l : float
     dt : float
         Step in relaxation times.
     n_steps, sample_every : int
@@ -85,11 +85,11 @@ def measure_equilibrium(n_points: int, c: float, mobility: str, lp_over_L: float
     """
     model = DiscreteFilament(n_points, c, mobility, delta=1.0 / (n_points - 1))
     rng = np.random.default_rng(np.random.SeedSequence(seed))
-    kT = 1.0 / lp_over_L
+    kT = 1.0 / lp_over_l
     integrator = Integrator(model, dt, kT, GaussianNoise(rng, n_points, rfd_directions), ito_drift=ito_drift,
                             **integrator_options)
     q = straight_state(n_points)
-    q[2:] = sample_equilibrium_angles(rng, n_points, lp_over_L)
+    q[2:] = sample_equilibrium_angles(rng, n_points, lp_over_l)
     nseg = n_points - 1
     lags = np.array([max(1, int(round(s * nseg))) for s in separations])
     lags = np.minimum(lags, nseg - 1)
@@ -110,12 +110,12 @@ def measure_equilibrium(n_points: int, c: float, mobility: str, lp_over_L: float
     return EquilibriumMeasurement(
         mode_variance=np.array([m for m, _ in mv]),
         mode_variance_se=np.array([s for _, s in mv]),
-        mode_variance_exact=mode_variances_discrete(lp_over_L, n_points, n_modes),
-        msd=m_msd, msd_se=se_msd, msd_exact=end_to_end_msd_discrete(lp_over_L, n_points),
+        mode_variance_exact=mode_variances_discrete(lp_over_l, n_points, n_modes),
+        msd=m_msd, msd_se=se_msd, msd_exact=end_to_end_msd_discrete(lp_over_l, n_points),
         correlation_separations=lags / nseg,
         correlation=np.array([m for m, _ in cv]),
         correlation_se=np.array([s for _, s in cv]),
-        correlation_exact=tangent_correlation(lags / nseg, lp_over_L),
+        correlation_exact=tangent_correlation(lags / nseg, lp_over_l),
         energy=m_e, energy_se=se_e, energy_exact=0.5 * (n_points - 2) * kT,
         samples=len(msd), steps=integrator.steps_taken, dt=dt,
     )
@@ -159,11 +159,11 @@ def turn_events(trajectory, window: float = 1.5, coarse_points: int = 9) -> list
     return events
 
 
-def brownian_vs_deterministic(params, lp_over_L: float = 1e9, **integrator_options) -> dict:
+def brownian_vs_deterministic(params, lp_over_l: float = 1e9, **integrator_options) -> dict:
     """The Brownian scheme at a tiny noise against the deterministic SBDF2 run, at the same step.
 
     Both runs start from the initial state of ``params`` (its seed's perturbation)
-    and step at ``params``' step; the Brownian one at ``kT = 1 / lp_over_L``
+    and step at ``params``' step; the Brownian one at ``kT = 1 / lp_over_l``
     (``integrator_options`` go to its :class:`simulation.stepper.Integrator`).
     In the small-noise limit the two must agree to the Brownian scheme's
     (first-order) time-stepping error.
@@ -183,12 +183,12 @@ def brownian_vs_deterministic(params, lp_over_L: float = 1e9, **integrator_optio
 
     from .run import build_model, initial_state, make_rngs
 
-    det_params = replace(params, lp_over_L=math.inf)
+    det_params = replace(params, lp_over_l=math.inf)
     model = build_model(det_params)
     dt, per_output, n_out = det_params.steps()
     init_rng, noise_rng = make_rngs(params.seed)
     q0 = initial_state(det_params, model, init_rng)
-    brownian = Integrator(model, dt, 1.0 / lp_over_L, noise=GaussianNoise(noise_rng, params.n_points),
+    brownian = Integrator(model, dt, 1.0 / lp_over_l, noise=GaussianNoise(noise_rng, params.n_points),
                           **integrator_options)
     deterministic = Integrator(model, dt, 0.0)
     shapes = {"b": [], "d": []}

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from actintrack.deprecation import deprecated_property, renamed_keywords
+
 from .errors import SimulationParameterError
 
 __all__ = [
@@ -80,7 +82,7 @@ class SimulationParams:
     mubar : float
         Elasto-viscous number ``8 pi mu gamma_dot L^4 / B`` (dimensionless): the
         flow's rate in inverse relaxation times. 0 means no flow.
-    lp_over_L : float
+    lp_over_l : float
         Persistence length over contour length (dimensionless); ``math.inf``
         switches the Brownian forces off. The noise amplitude is ``sqrt(L / lp)``.
     c : float, optional
@@ -113,7 +115,7 @@ class SimulationParams:
         Initial shape; resampled to ``n_points`` points uniform in arclength,
         scaled to unit length and centred. Overrides the angle and perturbation.
     initial_equilibrium : bool
-        Draw the initial shape from the thermal equilibrium at ``lp_over_L``
+        Draw the initial shape from the thermal equilibrium at ``lp_over_l``
         (mean tangent angle ``initial_angle_deg``); ignored without noise.
     mobility : {'nonlocal', 'local'}
         Slender-body mobility: local anisotropic drag ``Lambda`` plus the
@@ -137,7 +139,7 @@ class SimulationParams:
     """
 
     mubar: float = 0.0
-    lp_over_L: float = math.inf
+    lp_over_l: float = math.inf
     c: float | None = None
     aspect_ratio: float | None = None
     n_points: int = 64
@@ -171,7 +173,7 @@ class SimulationParams:
 
         set_ = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731 (frozen dataclass)
         set_("mubar", number("mubar", self.mubar, nonneg=True))
-        set_("lp_over_L", number("lp_over_L", self.lp_over_L, positive=True, allow_inf=True))
+        set_("lp_over_l", number("lp_over_l", self.lp_over_l, positive=True, allow_inf=True))
         if self.c is not None and self.aspect_ratio is not None:
             _fail("give either c or aspect_ratio, not both")
         if self.c is not None:
@@ -255,7 +257,7 @@ class SimulationParams:
     @property
     def kT(self) -> float:
         """Thermal energy in units of B / L: ``L / lp`` (0 without noise)."""
-        return 0.0 if math.isinf(self.lp_over_L) else 1.0 / self.lp_over_L
+        return 0.0 if math.isinf(self.lp_over_l) else 1.0 / self.lp_over_l
 
     @property
     def brownian(self) -> bool:
@@ -353,3 +355,10 @@ class SimulationParams:
             "length_unit": "L",
         }
         return d
+
+    #: Deprecated name of ``lp_over_l`` (one spelling: docs/vocabulary.md).
+    lp_over_L = deprecated_property("lp_over_l", "lp_over_L")
+
+
+# Old keyword (and meta.json key) ``lp_over_L``: accepted with a DeprecationWarning.
+renamed_keywords(SimulationParams, {"lp_over_L": "lp_over_l"})

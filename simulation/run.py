@@ -46,7 +46,7 @@ def initial_state(params: SimulationParams, model: DiscreteFilament, rng: np.ran
     else:
         angle = math.radians(params.initial_angle_deg)
         if params.initial_equilibrium and params.brownian:
-            theta = sample_equilibrium_angles(rng, n, params.lp_over_L, mean_angle=angle)
+            theta = sample_equilibrium_angles(rng, n, params.lp_over_l, mean_angle=angle)
         else:
             theta = np.full(n - 1, angle)
         if params.perturbation > 0:

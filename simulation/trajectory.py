@@ -82,7 +82,7 @@ class Trajectory:
         length_um : float, optional
             Contour length in um used to scale positions (default ``params.length_um``).
         lp_um : float, optional
-            Persistence length in um for ``energy_kT``; default ``lp_over_L * length_um``
+            Persistence length in um for ``energy_kT``; default ``lp_over_l * length_um``
             when the run has noise, else ``energy_kT`` is NaN.
         shear_rate : float, optional
             Shear rate in 1/s; if given, ``time_s = strain / shear_rate``, else NaN.
@@ -91,8 +91,8 @@ class Trajectory:
             matters); None: the raw observables only.
         """
         length = self.params.length_um if length_um is None else float(length_um)
-        if lp_um is None and math.isfinite(self.params.lp_over_L):
-            lp_um = self.params.lp_over_L * length
+        if lp_um is None and math.isfinite(self.params.lp_over_l):
+            lp_um = self.params.lp_over_l * length
         strain = self.strain
         if shear_rate is not None and self.params.mubar > 0:
             time_s = strain / float(shear_rate)

@@ -517,4 +517,4 @@ def test_settings_record_units_and_shear_source():
     s = MovieSettings(path="/x.tif", flow=Flow(flow_rate_nl_s=5.0, stage_csv="/s.csv", stage_y_offset_um=3.0))
     assert s.shear_source == "stage"
     assert MovieSettings(path="/x.tif").shear_source == "none"
-    assert json.loads(json.dumps(s.as_dict()))["flow"]["flow_rate_nl_s"] == 5.0  # the Flow record, held whole
+    assert json.loads(json.dumps(s.to_dict()))["flow"]["flow_rate_nl_s"] == 5.0  # the Flow record, held whole

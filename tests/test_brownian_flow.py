@@ -36,7 +36,7 @@ def _comparison(mu_over_c, mobility, **integrator_options):
     mubar = mu_over_c * C
     p = SimulationParams(mubar=mubar, c=C, n_points=32, mobility=mobility, duration=15.0, output_interval=0.05,
                          initial_angle_deg=-5.0, perturbation=0.05, seed=1, dt=0.005 / mubar)
-    return brownian_vs_deterministic(p, lp_over_L=1e9, **integrator_options)
+    return brownian_vs_deterministic(p, lp_over_l=1e9, **integrator_options)
 
 
 def _meets_targets(r):

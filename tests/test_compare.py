@@ -49,7 +49,7 @@ def _simulated_movie(path, mubar: float, seed: int):
     from simulation import SimulationParams, simulate
 
     c = slenderness_c(LENGTH_UM)
-    params = SimulationParams(mubar=mubar, lp_over_L=LP_UM / LENGTH_UM, c=c, n_points=32, duration=MOVIE_STRAIN,
+    params = SimulationParams(mubar=mubar, lp_over_l=LP_UM / LENGTH_UM, c=c, n_points=32, duration=MOVIE_STRAIN,
                               output_interval=STRAIN_PER_FRAME, seed=seed, initial_angle_deg=-15.0,
                               mobility="local", length_um=LENGTH_UM, initial_equilibrium=True)
     trajectory = simulate(params)
@@ -86,7 +86,7 @@ def test_movie_rendered_from_a_matching_simulation_agrees(movies, tmp_path):
     # The length comes from the image pipeline (about 0.3 % on these movies); mubar ~ L^4,
     # so 5 % allows a 1.2 % length error. lp/L ~ 1/L: 2 %.
     assert mc.matched.mubar == pytest.approx(movies["mubar"], rel=0.05)
-    assert mc.matched.lp_over_L == pytest.approx(LP_UM / LENGTH_UM, rel=0.02)
+    assert mc.matched.lp_over_l == pytest.approx(LP_UM / LENGTH_UM, rel=0.02)
     assert mc.matched.expected_regime == "C"
     assert mc.verdict == "agree", mc.comparison.verdict_line
     for score in mc.comparison.scores.values():
@@ -158,7 +158,7 @@ def _sim_tables(seed, mubar_over_c=800.0, duration=14.0, n=24):
     from simulation import SimulationParams, simulate
 
     c = slenderness_c(LENGTH_UM)
-    p = SimulationParams(mubar=mubar_over_c * c, lp_over_L=LP_UM / LENGTH_UM, c=c, n_points=n, duration=duration,
+    p = SimulationParams(mubar=mubar_over_c * c, lp_over_l=LP_UM / LENGTH_UM, c=c, n_points=n, duration=duration,
                          output_interval=0.1, seed=seed, initial_angle_deg=-15.0, mobility="local",
                          length_um=LENGTH_UM, initial_equilibrium=True)
     t = simulate(p)

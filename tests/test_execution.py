@@ -108,7 +108,7 @@ def scheduler_address():
 # --------------------------------------------------------------------------- keys and seeds
 
 def test_task_key_is_stable_and_sensitive():
-    a = {"mubar": 1000.0, "lp_over_L": 2.0, "seed": 3}
+    a = {"mubar": 1000.0, "lp_over_l": 2.0, "seed": 3}
     assert task_key(a) == task_key(dict(reversed(list(a.items()))))  # order of keys is irrelevant
     assert task_key(a) != task_key({**a, "seed": 4})
     assert task_key(a) != task_key({**a, "mubar": 1000.0000000001})  # repr round-trips every float

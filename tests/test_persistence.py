@@ -489,7 +489,7 @@ def _simulated(length, lp, seed, duration=0.05, n_out=500):
     """Centrelines of a Brownian simulation without flow, from thermal equilibrium."""
     import simulation  # a plain import: a broken package fails here rather than skipping
 
-    params = simulation.SimulationParams(mubar=0.0, lp_over_L=lp / length, n_points=64, duration=duration,
+    params = simulation.SimulationParams(mubar=0.0, lp_over_l=lp / length, n_points=64, duration=duration,
                                          output_interval=duration / n_out, seed=seed,
                                          initial_equilibrium=True, length_um=length)
     return simulation.simulate(params)

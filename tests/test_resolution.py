@@ -77,7 +77,7 @@ def _traced_vs_table(mubar_over_c, lp_over_l, strain, seed, tmp_path):
     from actintrack import process, render
 
     c = 13.26
-    params = simulation.SimulationParams(mubar=mubar_over_c * c, lp_over_L=lp_over_l, c=c, n_points=64,
+    params = simulation.SimulationParams(mubar=mubar_over_c * c, lp_over_l=lp_over_l, c=c, n_points=64,
                                          duration=strain, output_interval=0.25, seed=seed,
                                          initial_equilibrium=True, length_um=10.0)
     traj = simulation.simulate(params)
@@ -124,7 +124,7 @@ def test_traced_movie_and_simulation_tables_agree_on_the_grid(mubar_over_c, lp_o
 
 def test_trajectory_tables_keep_the_raw_values():
     simulation = pytest.importorskip("simulation")
-    params = simulation.SimulationParams(mubar=30 * 13.26, lp_over_L=1.0, c=13.26, n_points=32, duration=1.0,
+    params = simulation.SimulationParams(mubar=30 * 13.26, lp_over_l=1.0, c=13.26, n_points=32, duration=1.0,
                                          output_interval=0.25, seed=2, initial_equilibrium=True, length_um=10.0)
     traj = simulation.simulate(params)
     raw = traj.frames_table()

@@ -320,3 +320,13 @@ def test_cli_shear_bad_input(capsys, argv, needle):
     assert main(["shear", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_old_dict_verb_as_dict_still_works_and_warns():
+    # One verb for "to a plain dict": to_dict (docs/vocabulary.md); as_dict stays as a deprecated alias.
+    from actintrack.shear import elasto_viscous_number
+
+    numbers = elasto_viscous_number(10.0, 2.0)
+    with pytest.warns(DeprecationWarning, match="to_dict"):
+        old = numbers.as_dict()
+    assert old == numbers.to_dict() and old["mubar"] == numbers.mubar

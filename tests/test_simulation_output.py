@@ -16,7 +16,7 @@ from simulation import SimulationBlowUpError, SimulationParams, Trajectory, simu
 
 @pytest.fixture(scope="module")
 def noisy_run():
-    p = SimulationParams(mubar=3000.0, lp_over_L=2.0, c=15.0, n_points=16, duration=2.0, output_interval=0.25,
+    p = SimulationParams(mubar=3000.0, lp_over_l=2.0, c=15.0, n_points=16, duration=2.0, output_interval=0.25,
                          seed=5, mobility="local", length_um=12.0)
     return simulate(p)
 
@@ -67,14 +67,14 @@ def test_write_tables_and_meta(tmp_path, noisy_run, parquet):
 
 
 def test_run_without_flow_writes_no_turns(tmp_path):
-    p = SimulationParams(mubar=0.0, lp_over_L=1.0, c=15.0, n_points=12, duration=1e-4, mobility="local", seed=2)
+    p = SimulationParams(mubar=0.0, lp_over_l=1.0, c=15.0, n_points=12, duration=1e-4, mobility="local", seed=2)
     paths = simulate(p).write(tmp_path, "still")
     assert "turns" not in paths and not (tmp_path / "still_turns.csv").exists()
     assert "no flow" in read_meta(paths["meta"])["turns"]
 
 
 def test_same_seed_same_run_other_seed_other_run():
-    kwargs = dict(mubar=1000.0, lp_over_L=1.0, c=15.0, n_points=12, duration=1.0, mobility="local")
+    kwargs = dict(mubar=1000.0, lp_over_l=1.0, c=15.0, n_points=12, duration=1.0, mobility="local")
     a = simulate(SimulationParams(seed=1, **kwargs)).centerlines
     b = simulate(SimulationParams(seed=1, **kwargs)).centerlines
     c = simulate(SimulationParams(seed=2, **kwargs)).centerlines
@@ -127,7 +127,7 @@ def test_cli_writes_the_three_files(tmp_path, capsys):
     assert list(frames.columns) == FRAMES_COLUMNS
     assert frames["length_um"].iloc[-1] == pytest.approx(15.0)
     meta = read_meta(out / "simulation_meta.json")
-    assert meta["params"]["seed"] == 3 and meta["params"]["lp_over_L"] == 3.0
+    assert meta["params"]["seed"] == 3 and meta["params"]["lp_over_l"] == 3.0
     assert (out / "simulation_centerlines.csv").exists()
 
 

@@ -33,8 +33,8 @@ def test_default_c_comes_from_length_and_8_nm():
     (dict(dt=0.0), "dt"),
     (dict(dt=-1e-6), "dt"),
     (dict(mubar=-1.0), "mubar"),
-    (dict(lp_over_L=0.0), "lp_over_L"),
-    (dict(lp_over_L=float("nan")), "lp_over_L"),
+    (dict(lp_over_l=0.0), "lp_over_l"),
+    (dict(lp_over_l=float("nan")), "lp_over_l"),
     (dict(c=-2.0), "c"),
     (dict(c=10.0, aspect_ratio=1e-3), "either c or aspect_ratio"),
     (dict(aspect_ratio=0.9), "aspect_ratio"),
@@ -79,7 +79,7 @@ def test_automatic_step_rules():
     assert SimulationParams(c=c).automatic_dt() == pytest.approx(relax)
     strong = 2.1e6
     assert SimulationParams(c=c, mubar=strong).automatic_dt() == pytest.approx(AUTO_DT_FLOW_DETERMINISTIC / strong)
-    noisy = SimulationParams(c=c, mubar=strong, lp_over_L=1.0)
+    noisy = SimulationParams(c=c, mubar=strong, lp_over_l=1.0)
     assert noisy.automatic_dt() == pytest.approx(AUTO_DT_FLOW_BROWNIAN / strong)
     weak = SimulationParams(c=c, mubar=10.0)  # flow slower than bending: the relaxation bound wins
     assert weak.automatic_dt() == pytest.approx(relax)
@@ -97,11 +97,23 @@ def test_step_is_a_whole_fraction_of_the_output_interval():
 
 
 def test_to_dict_is_json_and_complete():
-    p = SimulationParams(mubar=1e4, lp_over_L=math.inf, c=15.0, seed=7)
+    p = SimulationParams(mubar=1e4, lp_over_l=math.inf, c=15.0, seed=7)
     d = p.to_dict()
     text = json.dumps(to_jsonable(d), allow_nan=False)
     back = json.loads(text)
-    assert back["seed"] == 7 and back["lp_over_L"] == "inf"
+    assert back["seed"] == 7 and back["lp_over_l"] == "inf"
     assert back["derived"]["c_used"] == 15.0
     assert back["derived"]["dt_used_relaxation_times"] > 0
     assert set(back) >= {"mubar", "n_points", "dt", "duration", "mobility", "flow", "length_um", "derived"}
+
+
+def test_old_spelling_lp_over_L_still_works_and_warns():
+    # One spelling, lp_over_l (docs/vocabulary.md); files and scripts with the old one keep working.
+    with pytest.warns(DeprecationWarning, match="lp_over_L"):
+        old = SimulationParams(mubar=100.0, lp_over_L=3.0)
+    assert old == SimulationParams(mubar=100.0, lp_over_l=3.0)
+    with pytest.warns(DeprecationWarning, match="lp_over_L"):
+        assert old.lp_over_L == 3.0
+    with pytest.raises(TypeError, match="lp_over_l"):
+        SimulationParams(lp_over_L=3.0, lp_over_l=3.0)
+    assert "lp_over_L" not in old.to_dict() and old.to_dict()["lp_over_l"] == 3.0

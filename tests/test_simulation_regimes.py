@@ -20,7 +20,7 @@ C = 15.0
 
 
 def _events(mu_over_c, lp_over_l=2.0, strain=300.0, n_points=32, seed=1, c=C, mobility="nonlocal", at_least=3):
-    p = SimulationParams(mubar=mu_over_c * c, lp_over_L=lp_over_l, c=c, n_points=n_points, duration=strain,
+    p = SimulationParams(mubar=mu_over_c * c, lp_over_l=lp_over_l, c=c, n_points=n_points, duration=strain,
                          output_interval=0.05, mobility=mobility, seed=seed)
     events = turn_events(simulate(p))
     assert len(events) >= at_least, "too few turns to judge"
@@ -96,7 +96,7 @@ def test_u_turns_fast():
 def _movie(lp_over_l, mubar, strain, seed=1, n_points=64):
     """Movie parameters: lp = 17 um gives L = 17/(lp/L) um, and c from L with d = 8 nm."""
     length = 17.0 / lp_over_l
-    p = SimulationParams.from_geometry(length, 8.0, mubar=mubar, lp_over_L=lp_over_l, n_points=n_points,
+    p = SimulationParams.from_geometry(length, 8.0, mubar=mubar, lp_over_l=lp_over_l, n_points=n_points,
                                        duration=strain, output_interval=0.05, seed=seed)
     ev = turn_events(simulate(p))
     assert len(ev) >= 2

@@ -118,7 +118,7 @@ def test_tasks_have_stable_names_keys_and_seeds():
         sim, point = task.params["simulation"], task.params["point"]
         assert sim["mubar"] == pytest.approx(point["mubar_over_c"] * c, rel=1e-15)
         assert sim["seed"] == task_seed(9, point["seed_identity"])
-        assert sim["duration"] == 20.0 and sim["lp_over_L"] == 2.0
+        assert sim["duration"] == 20.0 and sim["lp_over_l"] == 2.0
     assert len({t.params["simulation"]["seed"] for t in tasks}) == 4
     # growing the grid leaves the existing runs (keys, hence results) untouched
     bigger = sweep_tasks(SweepConfig(mubar_over_c=(30, 100, 600, 3000), lp_over_l=(2, 4), seeds=3, seed=9, strain=20))

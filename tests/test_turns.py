@@ -798,7 +798,7 @@ def _simulate_tables(mubar_over_c, duration, lp_over_l, seed):
     simulation = pytest.importorskip("simulation")
     c = 15.0
     params = simulation.SimulationParams(
-        mubar=mubar_over_c * c, lp_over_L=lp_over_l, c=c, n_points=32, duration=duration,
+        mubar=mubar_over_c * c, lp_over_l=lp_over_l, c=c, n_points=32, duration=duration,
         output_interval=0.1, seed=seed, initial_angle_deg=10.0, length_um=10.0)
     traj = simulation.simulate(params)
     return traj.frames_table(), traj.centerlines_table()

@@ -93,7 +93,7 @@ def run(args) -> int:
                        sweep=args.sweep, report=not args.no_report)
     report = result.report
     if args.json:
-        print(json.dumps(result.as_dict(), allow_nan=False, default=str))
+        print(json.dumps(result.to_dict(), allow_nan=False, default=str))
     else:
         print(f"batch: {len(report.outcomes)} movies ({report.executor}): {report.n_done} processed, "
               f"{report.n_skipped} already finished, {report.n_failed} failed ({report.elapsed_s:.1f} s)")

@@ -152,6 +152,6 @@ def run(args) -> int:
         m = summary["matched"]
         print(f"  L = {m['length_um']:.3g} ± {m['length_err_um']:.2g} um, shear rate {m['shear_rate_s']:.3g} 1/s, "
               f"mubar = {m['mubar']:.3g} ± {m['mubar_err']:.2g}, c = {m['c']:.3g}, "
-              f"mubar/c = {m['mubar_over_c']:.3g}, lp/L = {m['lp_over_L']:.3g}; seeds {summary['seeds']}")
+              f"mubar/c = {m['mubar_over_c']:.3g}, lp/L = {m['lp_over_l']:.3g}; seeds {summary['seeds']}")
     print(f"  report: {Path(summary['out']) / 'report.html'}")
     return 0

@@ -81,10 +81,10 @@ def run(args) -> int:
         numbers = _shear.elasto_viscous_number(length, result["shear_rate_s"], physics.viscosity_pa_s,
                                                physics.lp_um, physics.temperature_c, physics.diameter_nm,
                                                physics.sigma_length_um, flow.sigma_shear_rate_s)
-        result.update({"length_um": length, **{k: v for k, v in physics.as_dict().items() if k != "sigma_lp_um"},
+        result.update({"length_um": length, **{k: v for k, v in physics.to_dict().items() if k != "sigma_lp_um"},
                        "sigma_shear_rate_s": flow.sigma_shear_rate_s,
                        "bending_rigidity_pn_um2": _shear.bending_rigidity(physics.lp_um, physics.temperature_c)
                        * _shear.PN_UM2_PER_N_M2})
-        result.update(numbers.as_dict())
+        result.update(numbers.to_dict())
     print_result(result, args.json)
     return 0

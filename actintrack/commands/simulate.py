@@ -122,7 +122,7 @@ def params_from_args(args):
             raise ActintrackError("--strain needs a flow (--mu-bar > 0); without flow give --relaxation-times")
         duration = args.relaxation_times
     return SimulationParams(
-        mubar=mubar, lp_over_L=args.lp_over_l, c=c, n_points=args.n, dt=args.dt, duration=duration,
+        mubar=mubar, lp_over_l=args.lp_over_l, c=c, n_points=args.n, dt=args.dt, duration=duration,
         output_interval=args.output_every, seed=args.seed, initial_angle_deg=args.initial_angle_deg,
         perturbation=args.perturbation, mobility=args.mobility, length_um=args.length_um)
 
@@ -144,7 +144,7 @@ def run(args) -> int:
     out = Path(args.out) if args.out is not None else Path.cwd() / STEM
     dt, per_output, n_out = params.steps()
     if not args.quiet and not args.json:
-        print(f"simulate: mubar = {params.mubar:.6g}, lp/L = {params.lp_over_L:g}, c = {params.slenderness:.4g}, "
+        print(f"simulate: mubar = {params.mubar:.6g}, lp/L = {params.lp_over_l:g}, c = {params.slenderness:.4g}, "
               f"N = {params.n_points}, dt = {dt:.3g} relaxation times, {per_output * (n_out - 1)} steps, "
               f"{params.mobility} mobility", file=sys.stderr)
     # Locked and staged from the start: a second run on the same folder refuses before simulating,
@@ -158,7 +158,7 @@ def run(args) -> int:
         "files": {k: str(v) for k, v in paths.items()},
         "mubar": params.mubar,
         "c": params.slenderness,
-        "lp_over_L": params.lp_over_L if math.isfinite(params.lp_over_L) else "inf",
+        "lp_over_l": params.lp_over_l if math.isfinite(params.lp_over_l) else "inf",
         "n_points": params.n_points,
         "dt": dt,
         "steps": trajectory.info["steps"],

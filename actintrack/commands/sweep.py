@@ -86,7 +86,7 @@ def run(args) -> int:
                        figures=not args.no_figures)
     report = result.report
     if args.json:
-        print(json.dumps(result.as_dict(), allow_nan=False, default=str))
+        print(json.dumps(result.to_dict(), allow_nan=False, default=str))
     else:
         if report.n_done or report.n_failed:
             print(f"sweep: {len(report.outcomes)} runs ({report.executor}): {report.n_done} done, "
