@@ -23,7 +23,7 @@ from actintrack.shape import center_of_mass
 from actintrack.shear import duct_shear_rate, elasto_viscous_number, slenderness_c
 from actintrack.synthetic import tumbling_rod_sequence, u_turn_sequence
 from actintrack.tables import frame_row, frames_table
-from actintrack.flow import Physics
+from actintrack.flow import Flow, Physics
 from pipelines.compare import (AgreementParams, CompareParams, compare_movie, compare_tables, child_seeds,
                                measure_length, series_from_frames, shear_rate_from_channel)
 
@@ -77,7 +77,7 @@ def movies(tmp_path_factory):
 
 
 def _compare(movie, rate, out, **kwargs):
-    return compare_movie(movie, shear_rate=rate, seeds=4, n=32, mobility="local", sim_strain=20.0, out=out,
+    return compare_movie(movie, flow=Flow(shear_rate_s=rate), seeds=4, n=32, mobility="local", sim_strain=20.0, out=out,
                          quiet=True, process_options={"overlay": False}, report=False, **kwargs)
 
 
@@ -254,9 +254,9 @@ def test_child_seeds_are_reproducible_and_distinct():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({}, "shear rate is needed"),
-    ({"shear_rate": 1.0, "flow_rate_nl_s": 5.0, "y_um": 30.0}, "not both"),
+    ({"flow": Flow(shear_rate_s=1.0), "flow_rate_nl_s": 5.0, "y_um": 30.0}, "not both"),
     ({"flow_rate_nl_s": 5.0}, "y_um"),
-    ({"shear_rate": 0.0}, "non-zero"),
+    ({"flow": Flow(shear_rate_s=0.0)}, "non-zero"),
 ])
 def test_compare_movie_rejects_bad_shear_input(tmp_path, kwargs, message):
     movie = tmp_path / "m.tif"
@@ -337,7 +337,7 @@ def test_cli_movie_without_shear_rate_is_a_one_line_error(tmp_path, capsys):
 @pytest.mark.slow
 def test_full_resolution_nonlocal_comparison_agrees_and_disagrees(movies, tmp_path):
     """N = 64, non-local mobility, 6 seeds, full report: the same two verdicts."""
-    kwargs = dict(shear_rate=movies["rate"], seeds=6, n=64, mobility="nonlocal", sim_strain=20.0, quiet=True)
+    kwargs = dict(flow=Flow(shear_rate_s=movies["rate"]), seeds=6, n=64, mobility="nonlocal", sim_strain=20.0, quiet=True)
     agree = compare_movie(movies["matched"], out=tmp_path / "a", **kwargs)
     assert agree.verdict == "agree", agree.comparison.verdict_line
     assert (tmp_path / "a" / "report.html").exists()
@@ -373,3 +373,15 @@ def test_a_series_the_turn_finder_refuses_keeps_the_reason_not_no_turns():
     # The table that the finder accepts has no reason recorded.
     assert pd.isna(comparison.alignment.set_index("series").loc["sim", "no_event_reason"])
     assert "sim" not in comparison.turns_errors
+
+
+def test_deprecated_shear_rate_keyword_still_works_and_warns(tmp_path):
+    # compare_movie(shear_rate=...) is the old spelling of flow=Flow(shear_rate_s=...): it still reaches
+    # the flow record (a zero rate is refused under its new name, before any image work) and warns.
+    movie = tmp_path / "any.tif"
+    movie.write_bytes(b"not read: the flow is checked first")
+    with pytest.warns(DeprecationWarning, match="shear_rate"):
+        with pytest.raises(ActintrackError, match=r"shear_rate_s 0\.0: must be a non-zero number"):
+            compare_movie(movie, shear_rate=0.0, quiet=True, report=False)
+    with pytest.raises(ActintrackError, match=r"shear_rate_s 0\.0: must be a non-zero number"):
+        compare_movie(movie, flow=Flow(shear_rate_s=0.0), quiet=True, report=False)

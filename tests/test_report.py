@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from actintrack.flow import Flow
 from pipelines.report import HtmlReport, figure_png, png_data_uri, save_figure, value_with_error
 
 SAMPLE_DATA = Path(__file__).resolve().parents[1] / "sample_data"
@@ -101,7 +102,7 @@ def sample_comparisons(tmp_path_factory):
         folder = tmp_path_factory.mktemp(f"report_{stem}")
         # kinematic shapes, not simulations: only the report is checked, with small, fast runs
         formats = ("png", "pdf") if stem == "tumbling_rod" else ("png",)
-        out[stem] = compare_movie(SAMPLE_DATA / f"{stem}.tif", shear_rate=rate, seeds=3, n=24, mobility="local",
+        out[stem] = compare_movie(SAMPLE_DATA / f"{stem}.tif", flow=Flow(shear_rate_s=rate), seeds=3, n=24, mobility="local",
                                   out=folder, quiet=True, process_options={"overlay": False},
                                   figure_formats=formats)
     return out
