@@ -307,6 +307,23 @@ def test_cli_shear_from_velocity(capsys):
     assert out["y_um"] == pytest.approx(110.0, abs=1e-6)
 
 
+def test_cli_shear_side_is_the_flow_options_y_from_velocity(capsys):
+    # One declaration of the side: the flow options' --y-from-velocity; --side is its deprecated spelling.
+    v = float(PAPER.velocity(40.0))
+    assert main(["shear", "--flow-rate-nl-s", "5", "--velocity-um-s", str(v), "--y-from-velocity", "upper",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["y_um"] == pytest.approx(110.0, abs=1e-6)  # 150 - 40
+    assert main(["shear", "--flow-rate-nl-s", "5", "--velocity-um-s", str(v), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["y_um"] == pytest.approx(40.0, abs=1e-6)  # lower by default
+    assert main(["shear", "--flow-rate-nl-s", "5", "--velocity-um-s", str(v), "--side", "upper", "--json"]) == 0
+    assert "--side is deprecated" in capsys.readouterr().err
+    assert main(["shear", "--flow-rate-nl-s", "5", "--velocity-um-s", str(v), "--side", "upper",
+                 "--y-from-velocity", "lower"]) == 2
+    assert "give the side once" in capsys.readouterr().err
+    assert main(["shear", "--flow-rate-nl-s", "5", "--y-um", "40", "--y-from-velocity", "upper"]) == 2
+    assert "--velocity-um-s" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["--flow-rate-nl-s", "5", "--y-um", "151"], "--y-um"),
     (["--flow-rate-nl-s", "5", "--y-um", "-1"], "--y-um"),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 
 from .. import shear as _shear
 from ..errors import ActintrackError
@@ -15,25 +17,29 @@ DESCRIPTION = (
     "Pressure-driven flow in the rectangular channel (Fourier-series duct solution, converged to 1e-6): "
     "the velocity and du/dy at distance y from the side wall in the plane z above the bottom wall. "
     "With --length-um, also the filament's elasto-viscous number mubar, slenderness c and mubar/c with "
-    "their first-order uncertainties. Give --y-um, or --velocity-um-s to place the filament from its speed."
+    "their first-order uncertainties. Give --y-um, or --velocity-um-s to place the filament from its speed "
+    "(on the side --y-from-velocity names, lower by default)."
 )
 ORDER = 60
 
 
 def add_arguments(parser) -> None:
-    add_flow_physics(parser)  # the channel (--width-um ... --flow-rate-nl-s, --y-um) and the physics
+    # The channel (--width-um ... --flow-rate-nl-s, --y-um), the side (--y-from-velocity) and the physics.
+    add_flow_physics(parser)
+    # A point's speed given by hand: the one option of shear's own (a movie measures it; see docs/vocabulary.md).
     where = parser.add_argument_group("position (instead of --y-um)")
     where.add_argument("--velocity-um-s", type=float,
-                       help="speed of the filament's centre of mass: y is found by inverting the profile")
-    where.add_argument("--side", choices=("lower", "upper"), default="lower",
-                       help="with --velocity-um-s: the solution below (lower) or above (upper) the centre line")
+                       help="speed of the filament's centre of mass: y is found by inverting the profile, on the "
+                            "side --y-from-velocity names (lower, the default, or upper)")
+    # Deprecated spelling of --y-from-velocity's side (scripts may use it): hidden from the help.
+    where.add_argument("--side", choices=("lower", "upper"), default=None, help=argparse.SUPPRESS)
     f = parser.add_argument_group("filament (optional)")
     f.add_argument("--length-um", type=float, default=None, help="contour length L, um: adds mubar, c and mubar/c")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
 
 
 #: Flow options that describe a movie, not a point of the channel.
-_NOT_HERE = ("shear_rate_s", "stage_csv", "stage_y_offset_um", "image_y_sign", "y_from_velocity")
+_NOT_HERE = ("shear_rate_s", "stage_csv", "stage_y_offset_um", "image_y_sign")
 
 
 def _require_positive(option: str, value: float) -> float:
@@ -55,7 +61,17 @@ def run(args) -> int:
         raise ActintrackError("argument --velocity-um-s: not allowed with argument --y-um (give one position)")
     if args.y_um is None and args.velocity_um_s is None:
         raise ActintrackError("one of the arguments --y-um --velocity-um-s is required")
-    given = flow_physics_given(args)
+    side = args.y_from_velocity
+    if args.side is not None:
+        if side is not None and side != args.side:
+            raise ActintrackError(f"--side {args.side} and --y-from-velocity {side}: give the side once "
+                                  "(--y-from-velocity)")
+        print("actintrack shear: --side is deprecated; write --y-from-velocity SIDE", file=sys.stderr)
+        side = args.side
+    if side is not None and args.velocity_um_s is None:
+        raise ActintrackError("--y-from-velocity: shear has no movie to measure the speed in; give --velocity-um-s")
+    side = side or "lower"
+    given = {k: v for k, v in flow_physics_given(args).items() if k != "y_from_velocity"}
     # The point is placed here (y, or the speed), so the flow record is checked with a placeholder y.
     flow, physics = records_from_mapping({**given, "y_um": given.get("y_um", 0.0)})
     flow.validate()
@@ -68,8 +84,8 @@ def run(args) -> int:
         if not math.isfinite(v) or v < 0 or v > u_max * (1 + 1e-9):
             raise ActintrackError(f"--velocity-um-s {v}: must be between 0 and the profile's maximum "
                                   f"{u_max:.6g} um/s at z = {z:g} um")
-        y = float(_shear.y_from_velocity(v, z, width, height, flow.flow_rate_nl_s, side=args.side))
-        result.update({"input_velocity_um_s": v, "side": args.side})
+        y = float(_shear.y_from_velocity(v, z, width, height, flow.flow_rate_nl_s, side=side))
+        result.update({"input_velocity_um_s": v, "side": side})
     else:
         y = flow.y_um
     result["y_um"] = y
