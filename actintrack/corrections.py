@@ -457,11 +457,16 @@ def apply_corrections(where, corrections=None) -> Results:
     tables.write_table(centerlines, lines_path, parquet)
     meta = dict(results.meta)
     if results.unit == "um" and meta.get("turns") is not None:
-        from .physics_stage import turns_meta
+        from .flow import Physics
+        from .physics_stage import turn_flow_columns, turns_meta
         from .turns import TurnParams, classify_turns
 
         turn_params = TurnParams(**meta["turns"])
         turns = classify_turns(frames, centerlines, turn_params, filament=0)
+        # the same columns as the physics stage writes: each turn's local shear rate and mubar
+        physics = Physics(**meta["physics"]) if meta.get("physics") else Physics()
+        sigma_rate = ((meta.get("parameters") or {}).get("flow") or {}).get("sigma_shear_rate_s")
+        turns = turn_flow_columns(turns, frames, physics, sigma_rate)
         tables.write_table(turns, results.folder / f"{results.stem}_turns.csv", parquet)
         meta.update(turns_meta(turns, turn_params, "um"))
     interest = frames[frames["filament"] == 0]

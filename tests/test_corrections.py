@@ -84,7 +84,8 @@ def test_move_delete_and_status_recompute_rows_turns_and_meta(folder):
     # the turns were classified again from the corrected tables: the tumble is cut in two
     turns = tables.read_table(fixed.path("turns"))
     expected = classify_turns(fixed.frames, fixed.centerlines, TurnParams(**fixed.meta["turns"]), filament=0)
-    pd.testing.assert_frame_equal(turns, expected, check_dtype=False)
+    # (with the physics stage's per-turn shear rate and mubar after the classification's columns)
+    pd.testing.assert_frame_equal(turns[list(expected.columns)], expected, check_dtype=False)
     assert len(turns) == 2 and not turns["complete"].any()
     assert fixed.meta["turns_result"]["n_complete"] == 0
 
