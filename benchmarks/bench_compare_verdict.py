@@ -73,7 +73,7 @@ CAMERA = RenderParams(pixel_size_um=0.103, shape=(192, 192), photons_per_um=1490
 
 def _run(mubar: float, seed: int, strain: float, n_points: int):
     c = slenderness_c(LENGTH_UM)
-    params = SimulationParams(mubar=mubar, lp_over_L=LP_UM / LENGTH_UM, c=c, n_points=n_points, duration=strain,
+    params = SimulationParams(mubar=mubar, lp_over_l=LP_UM / LENGTH_UM, c=c, n_points=n_points, duration=strain,
                               output_interval=STRAIN_PER_FRAME, seed=seed, initial_angle_deg=INITIAL_ANGLE_DEG,
                               mobility="nonlocal", length_um=LENGTH_UM, initial_equilibrium=True)
     return simulate(params)

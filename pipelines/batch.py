@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from actintrack.deprecation import deprecated_method
 from actintrack.errors import ActintrackError
 
 from .execution import RunReport, Task, TaskContext, read_result, run_tasks, task_key, to_jsonable
@@ -126,7 +127,7 @@ def campaign_tasks(campaign: Campaign, out_dir) -> list[Task]:
                 # a missing stage record fails this movie only (its task reports it), not the campaign
                 checksum_stage = cache.checksum(stage_path)[0] if stage_path.is_file() else None
                 stage = {"path": str(stage_path), "checksum": checksum_stage}
-            record = settings.as_dict()
+            record = settings.to_dict()
             image_inputs = {"version": BATCH_TASK_VERSION, "checksum": checksum, "parquet": campaign.parquet,
                             **{k: record[k] for k in _IMAGE_KEYS if k in record},
                             "lp_um": record["physics"]["lp_um"]}  # energy_kT of the image stage
@@ -194,33 +195,6 @@ def _nanmedian(values) -> float:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     return float(np.median(v)) if v.size else float("nan")
-
-
-def _turn_physics(turns, frames, settings: MovieSettings, length_um: float):
-    """Per-turn local shear rate (median |du/dy| over the turn's frames) and the numbers that follow from it."""
-    import numpy as np
-
-    from actintrack.shear import elasto_viscous_number
-
-    interest = frames[frames["filament"] == 0]
-    frame_no = interest["frame"].to_numpy()
-    rate = np.abs(interest["shear_rate_s"].to_numpy(float))
-    rates = []
-    for a, b in zip(turns["frame_start"].to_numpy(), turns["frame_end"].to_numpy()):
-        inside = (frame_no >= a) & (frame_no <= b)
-        rates.append(_nanmedian(rate[inside]))
-    rates = np.asarray(rates, dtype=float)
-    physics = settings.physics
-    numbers = elasto_viscous_number(np.full(len(turns), length_um), rates, physics.viscosity_pa_s, physics.lp_um,
-                                    physics.temperature_c, physics.diameter_nm, physics.sigma_length_um,
-                                    settings.flow.sigma_shear_rate_s)
-    out = turns.copy()
-    out["length_um"] = length_um
-    out["lp_over_l"] = physics.lp_um / length_um if length_um > 0 else np.nan
-    out["shear_rate_s"] = rates
-    for name in ("mubar", "mubar_err", "c", "mubar_over_c", "mubar_over_c_err"):
-        out[name] = np.asarray(getattr(numbers, name), dtype=float) * np.ones(len(turns))
-    return out
 
 
 def _quality_flags(summary: dict) -> list[str]:
@@ -304,7 +278,7 @@ def _thumbnail(settings: MovieSettings, frames, centerlines, turns, meta, path: 
 
 
 def process_campaign_movie(context: TaskContext) -> dict:
-    """The task of one movie: process it (or reuse its image stages), add the flow columns, classify its turns.
+    """The task of one movie: process it (both stages), or rerun only the physics stage on a reused image stage.
 
     Writes into ``context.workdir``: the ``process`` outputs (frames with the flow
     columns, centrelines, overlay, observables figure), ``<stem>_turns.csv``
@@ -342,6 +316,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
         frames, centerlines, meta, turns = result.frames, result.centerlines, dict(result.meta), result.turns
         image_stages = "computed"
         frames_path = Path(result.paths["frames"])
+        turns_path = Path(result.paths["turns"]) if "turns" in result.paths else None
     else:
         # Only the physics stage again, on the earlier run's image-stage tables.
         frames, centerlines, meta = reused
@@ -352,6 +327,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
         frames, turns = physical.frames, physical.turns
         meta.update(physical.meta)
         frames_path = tables.write_table(frames, workdir / f"{stem}_frames.csv", parquet)
+        turns_path = tables.write_table(turns, workdir / f"{stem}_turns.csv", parquet)
         image_stages = "reused"
     if meta["input"].get("checksum") != params["movie"]["checksum"]:
         raise ActintrackError(f"{movie}: the file changed while the campaign ran (checksum differs); run again")
@@ -367,10 +343,7 @@ def process_campaign_movie(context: TaskContext) -> dict:
     lengths = ok["length_um"].to_numpy(float)
     lengths = lengths[np.isfinite(lengths)]
     length = float(np.median(lengths)) if lengths.size else float("nan")
-    turns = _turn_physics(turns, frames, settings, length)
-
-    # The turns gain the campaign's per-turn columns (local shear rate, mubar): written once more.
-    turns_path = tables.write_table(turns, workdir / f"{stem}_turns.csv", parquet)
+    # The physics stage wrote the turns once, with their local shear rate and mubar.
 
     frame_interval = meta["calibration"].get("frame_interval_s")
     n_frames = int(len(interest))
@@ -435,9 +408,9 @@ def process_campaign_movie(context: TaskContext) -> dict:
     meta.pop("written_utc", None)
     meta["outputs"] = outputs
     meta["out"] = params["previous"]  # the task's folder is renamed into place there when the task returns
-    meta["physics"] = {**physics.as_dict(), "shear_rate_s": movie_rate, "shear_source": settings.shear_source}
+    meta["physics"] = {**physics.to_dict(), "shear_rate_s": movie_rate, "shear_source": settings.shear_source}
     meta["turns"] = turn_params_dict(turn_params)
-    meta["batch"] = {"task": context.task.name, "task_key": context.task.key, "settings": settings.as_dict(),
+    meta["batch"] = {"task": context.task.name, "task_key": context.task.key, "settings": settings.to_dict(),
                      "stage": params.get("stage"), "image_key": params["image_key"], "image_stages": image_stages,
                      "version": BATCH_TASK_VERSION,
                      "summary": {k: v for k, v in summary.items() if k not in ("image_key",)}}
@@ -457,16 +430,18 @@ class BatchResult:
     files: dict
     notes: list
 
-    def as_dict(self) -> dict:
+    def to_dict(self) -> dict:
         movies = self.movies
         keep = [c for c in ("movie", "run_status", "dominant_regime", "length_um", "shear_rate_s", "mubar",
                             "mubar_over_c", "lp_over_l", "n_complete_turns", "tumbling_frequency_hz", "quality",
                             "quality_flags", "error") if c in movies]
-        return to_jsonable({**self.report.as_dict(), "title": self.campaign.title,
+        return to_jsonable({**self.report.to_dict(), "title": self.campaign.title,
                             "n_movies": len(self.campaign),
                             "movies": movies[keep].to_dict(orient="records") if len(movies) else [],
-                            "fits": {k: v.as_dict() for k, v in self.fits.items()},
+                            "fits": {k: v.to_dict() for k, v in self.fits.items()},
                             "files": {k: str(v) for k, v in self.files.items()}, "notes": list(self.notes)})
+
+    as_dict = deprecated_method("to_dict", "as_dict")
 
 
 def run_batch(campaign: Campaign, out_dir=None, *, workers: int | None = None, scheduler: str | None = None,

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from _killing import result_folders, sigkill_after_results
 
+from actintrack.commands._options import as_flags
 from actintrack.errors import ActintrackError
 from pipelines import execution
 from pipelines.execution import (
@@ -107,7 +108,7 @@ def scheduler_address():
 # --------------------------------------------------------------------------- keys and seeds
 
 def test_task_key_is_stable_and_sensitive():
-    a = {"mubar": 1000.0, "lp_over_L": 2.0, "seed": 3}
+    a = {"mubar": 1000.0, "lp_over_l": 2.0, "seed": 3}
     assert task_key(a) == task_key(dict(reversed(list(a.items()))))  # order of keys is irrelevant
     assert task_key(a) != task_key({**a, "seed": 4})
     assert task_key(a) != task_key({**a, "mubar": 1000.0000000001})  # repr round-trips every float
@@ -233,8 +234,10 @@ def test_bad_requests_are_one_line_errors(tmp_path):
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, scheduler="tcp://127.0.0.1:1", cluster="slurm")
     with pytest.raises(ActintrackError, match="expected an address"):
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, scheduler="localhost:8786")
-    with pytest.raises(ActintrackError, match="--workers"):
+    with pytest.raises(ActintrackError, match="workers") as excinfo:
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, workers=-1)
+    # the library names its parameter; the command line shows the flag
+    assert "--workers" in as_flags(str(excinfo.value), excinfo.value.parameter)
     with pytest.raises(ActintrackError, match="choose one of"):
         run_tasks([Task("a", {"x": 1})], succeed_task, tmp_path, cluster="condor")
 

@@ -66,7 +66,7 @@ def test_an_in_process_sweep_exits_143_soon_after_sigterm(tmp_path):
     # for more than 5 minutes after SIGTERM here (and > 60 s in CI).
     # A short run here first puts the compiled kernels in numba's cache, so that the child
     # spends its time stepping, not compiling (signals are held back while compiling).
-    simulate(SimulationParams(mubar=1e3, lp_over_L=1.0, n_points=8, duration=1e-3, output_interval=5e-4, seed=1))
+    simulate(SimulationParams(mubar=1e3, lp_over_l=1.0, n_points=8, duration=1e-3, output_interval=5e-4, seed=1))
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     argv = [sys.executable, "-m", "actintrack", "sweep", "--mu-bar-over-c", "1,3", "--lp-over-l", "2", "--seeds", "2",

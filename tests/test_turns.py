@@ -855,7 +855,7 @@ def test_rendered_movies_are_classified_like_their_truth(processed_samples, stem
 def _simulate_tables(mubar_over_c, duration, lp_over_l, seed):
     c = 15.0
     params = simulation.SimulationParams(
-        mubar=mubar_over_c * c, lp_over_L=lp_over_l, c=c, n_points=32, duration=duration,
+        mubar=mubar_over_c * c, lp_over_l=lp_over_l, c=c, n_points=32, duration=duration,
         output_interval=0.1, seed=seed, initial_angle_deg=10.0, length_um=10.0)
     traj = simulation.simulate(params)
     return traj.frames_table(), traj.centerlines_table()
