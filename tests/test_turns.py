@@ -892,18 +892,15 @@ def test_simulated_u_turns_above_the_second_threshold():
     assert (u_turns["phi_rad"] > 0).all()
 
 
-REAL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
-
-
 @pytest.mark.parametrize("name", ["mt_beating_knotresolver", "mt_wavy_noisy_knotresolver"])
-def test_real_movies_without_flow_give_no_complete_turn(tmp_path, name):
+def test_real_movies_without_flow_give_no_complete_turn(tmp_path, name, real_data):
     # Real microscopy through the whole pipeline (uneven background, blur,
     # ambiguous frames): a pinned, beating microtubule and a wavy one, never
     # straight and aligned. Whatever they do is not a turn in shear flow: the
     # table must be well formed and hold no complete (classified) turn.
-    movie = REAL_DIR / f"{name}.tif"
+    movie = real_data / f"{name}.tif"
     if not movie.exists():
-        pytest.skip(f"{movie} is absent (the shared real-data folder is not mounted)")
+        pytest.skip(f"{movie} is absent")
     res = process.process_movie(movie, out=tmp_path, quiet=True, overlay=False)
     turns = classify_turns(res.frames, res.centerlines)
     assert list(turns.columns) == TURNS_COLUMNS + TURN_EXTRA_COLUMNS
