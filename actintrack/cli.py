@@ -78,13 +78,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _raise_terminated(signum, frame):
+    outputs.note_stop(signum)
     raise Terminated(signum)
 
 
+def _raise_interrupt(signum, frame):
+    outputs.note_stop(signum)
+    raise KeyboardInterrupt
+
+
 def _install_sigterm() -> None:
-    """SIGTERM raises :class:`Terminated`, so staging folders are removed as for Ctrl-C."""
+    """SIGTERM raises :class:`Terminated` (staging folders are removed as for Ctrl-C), SIGINT
+    ``KeyboardInterrupt``; both are recorded too, so that a run whose exception something
+    swallowed (an import, a library's broad ``except``) still publishes nothing and exits 143 / 130."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_terminated)
+        signal.signal(signal.SIGINT, _raise_interrupt)
 
 
 
@@ -138,7 +147,9 @@ def main(argv=None) -> int:
         # tables mark those rows); they would bury the one line that matters. --debug shows them.
         warnings.simplefilter("ignore", RuntimeWarning)
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        outputs.raise_if_stopped()  # sweep and batch publish task by task: a swallowed signal ends here
+        return code
     except SystemExit:
         raise
     except BaseException as exc:  # noqa: BLE001 -- every failure becomes one line and an exit code

@@ -276,6 +276,7 @@ class Staging:
         if self.nested or self._done:
             return
         try:
+            raise_if_stopped()  # a signal whose exception something swallowed: publish nothing
             if self.in_place:
                 self._move_in()
             else:
@@ -431,6 +432,29 @@ def begin_output(out, owns: Callable[[str], bool]) -> Staging:
             raise _unwritable(out, exc) from None
         raise
     return staging
+
+
+#: The signal (SIGINT, SIGTERM) the command line received, if any. Its handler raises, but an
+#: exception raised inside an import or a library's broad ``except`` can be swallowed, and the
+#: run would then go on to publish its outputs; :meth:`Staging.commit` refuses instead.
+stop_requested: int | None = None
+
+
+def note_stop(signum: int) -> None:
+    """Record that the command line received ``signum`` (its handlers call this before raising)."""
+    global stop_requested
+    stop_requested = signum
+
+
+def raise_if_stopped() -> None:
+    """Raise ``KeyboardInterrupt`` / :class:`~actintrack.errors.Terminated` for a recorded signal."""
+    if stop_requested is None:
+        return
+    if stop_requested == signal.SIGINT:
+        raise KeyboardInterrupt
+    from .errors import Terminated
+
+    raise Terminated(stop_requested)
 
 
 def abort_all() -> None:

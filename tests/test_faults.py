@@ -747,3 +747,25 @@ def test_the_command_line_aborts_a_staging_folder_its_owner_never_cleaned(tmp_pa
     outputs.abort_all()
     assert sorted(p.name for p in tmp_path.iterdir()) == []
     outputs.begin_output(tmp_path / "out", owns=lambda name: False).abort()
+
+
+def test_a_swallowed_signal_still_publishes_nothing(tmp_path, monkeypatch):
+    # The command line's handlers raise and record the signal; an exception raised inside an
+    # import can be swallowed (seen: `persistence` SIGTERMed as its staging folder appeared ran
+    # on and exited 0 with new outputs, 1 run in 10). The commit refuses on the record alone.
+    from actintrack import outputs
+    from actintrack.errors import Terminated
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a.csv").write_text("old\n")
+    monkeypatch.setattr(outputs, "stop_requested", None)
+    with pytest.raises(Terminated):
+        with outputs.staged_output(out, owns=lambda name: name == "a.csv") as staging:
+            (staging.path / "a.csv").write_text("new\n")
+            outputs.note_stop(signal.SIGTERM)  # the handler's record; its exception went missing
+    assert (out / "a.csv").read_text() == "old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    monkeypatch.setattr(outputs, "stop_requested", signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        outputs.raise_if_stopped()
