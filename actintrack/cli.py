@@ -91,9 +91,19 @@ def _install_sigterm() -> None:
     """SIGTERM raises :class:`Terminated` (staging folders are removed as for Ctrl-C), SIGINT
     ``KeyboardInterrupt``; both are recorded too, so that a run whose exception something
     swallowed (an import, a library's broad ``except``) still publishes nothing and exits 143 / 130."""
+    outputs.clear_stop()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_terminated)
         signal.signal(signal.SIGINT, _raise_interrupt)
+
+
+def _restore_signals(previous: dict) -> None:
+    """Put back the handlers ``main`` found (a caller running ``main`` in its own process keeps its own)."""
+    outputs.clear_stop()
+    if threading.current_thread() is threading.main_thread():
+        for signum, handler in previous.items():
+            if handler is not None:
+                signal.signal(signum, handler)
 
 
 
@@ -141,7 +151,16 @@ def main(argv=None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
+    previous_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _install_sigterm()
+    try:
+        return _run_guarded(args)
+    finally:
+        _restore_signals(previous_handlers)
+
+
+def _run_guarded(args) -> int:
+    """Run the subcommand; every failure becomes one line on stderr and an exit code."""
     if not args.debug:
         # numpy's "divide by zero" and "invalid value" notes on NaN rows say nothing to a user (the
         # tables mark those rows); they would bury the one line that matters. --debug shows them.

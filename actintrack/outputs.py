@@ -446,6 +446,12 @@ def note_stop(signum: int) -> None:
     stop_requested = signum
 
 
+def clear_stop() -> None:
+    """Forget a recorded signal (the command line does, when a run starts and when it ends)."""
+    global stop_requested
+    stop_requested = None
+
+
 def raise_if_stopped() -> None:
     """Raise ``KeyboardInterrupt`` / :class:`~actintrack.errors.Terminated` for a recorded signal."""
     if stop_requested is None:
