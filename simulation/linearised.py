@@ -31,6 +31,8 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import brentq
 
+from actintrack.theory import _chebyshev  # one Chebyshev matrix for the theory and this check
+
 from .model import DiscreteFilament, straight_state
 from .params import FLOW_PRESETS
 
@@ -185,15 +187,6 @@ def buckling_threshold(c: float, n_points: int = 64, mobility: str = "local", mo
         if fa < 0 <= fb:
             return float(brentq(rate, a, b, xtol=1e-9 * b, rtol=1e-10))
     raise ValueError(f"no {mode}-mode threshold in mubar/c = {lo}..{hi}")
-
-
-def _chebyshev(n: int):
-    x = np.cos(np.pi * np.arange(n + 1) / n)
-    cw = np.hstack([2.0, np.ones(n - 1), 2.0]) * (-1.0) ** np.arange(n + 1)
-    dx = x[:, None] - x[None, :]
-    d = np.outer(cw, 1.0 / cw) / (dx + np.eye(n + 1))
-    d -= np.diag(d.sum(axis=1))
-    return d, x
 
 
 def _continuum_c_rate(mubar: float, c: float, n: int = 48) -> float:
