@@ -18,6 +18,7 @@ import functools
 import math
 
 import numpy as np
+import scipy.integrate
 import scipy.linalg
 import scipy.optimize
 
@@ -27,6 +28,10 @@ __all__ = [
     "c_mode_threshold",
     "s_mode_threshold",
     "compression_growth_rates",
+    "CModeGalerkin",
+    "c_mode_galerkin",
+    "FlipGain",
+    "flip_mode_gain",
     "slenderness_from_aspect",
     "log_2l_over_d",
     "JShapeState",
@@ -175,6 +180,162 @@ def compression_growth_rates(mubar_over_c: float, c: float | None = None, n_mode
         if len(out[parity]) < n_modes:
             out[parity].append(float(values[index].real))
     return out
+
+
+# ============================================================================ linear response through a flip
+#
+# A nearly straight filament in shear rotates as a rigid rod, d theta / dt = -mubar sin^2 theta
+# (theta: axis angle from the flow direction, clockwise from 0 to -pi over a flip), and its shape
+# feels the axial strain rate mubar sin(theta) cos(theta): compression (eta > 0 in the operator
+# above; at the compressional axis theta = -pi/4 exactly eta = mubar/c) while -pi/2 < theta < 0.
+# The even (C) shape modes obey h_t = (c + 2) [A0 + eta(theta) A1] h + thermal noise. Projected on
+# the even free-free beam modes phi_n (orthonormal on [-1/2, 1/2], phi_ssss = beta_n^4 phi_n) this
+# is da/dt = (c + 2) (-Lambda + eta M) a + sqrt(2 (c + 2) L/lp) xi, whose equilibrium at eta = 0 is
+# <a_n^2> = (L/lp) / beta_n^4 (equipartition of the bending energy (1/2) int h_ss^2 ds). The
+# covariance follows the Lyapunov equation dC/dt = K C + C K^T + Q along the rotation; its mode-1
+# element over the equilibrium value is the squared gain of the C mode, the same for every lp/L.
+
+#: Quadrature points for the Galerkin matrix (the beam modes up to beta ~ 24 are smooth on it).
+_GALERKIN_POINTS = 4001
+
+
+@dataclasses.dataclass(frozen=True)
+class CModeGalerkin:
+    """The C (even) shape modes of a straight filament on the even free-free beam modes (local drag).
+
+    Attributes
+    ----------
+    c : float or None
+        Slenderness (``None``: the large-c limit).
+    betas : ndarray
+        Free-free beam wavenumbers of the even modes (4.7300, 10.9956, ...), in 1/L.
+    coupling : ndarray
+        ``M[n, m] = int phi_n A1[phi_m] ds``: the compressional operator of the stability problem
+        (per unit ``eta = mubar/c`` of compression) on these modes. The growth rates of the C modes
+        at compression ``eta`` are the eigenvalues of ``-diag(betas^4) + eta M``, in ``(c + 2)/tau``.
+    """
+
+    c: float | None
+    betas: np.ndarray
+    coupling: np.ndarray
+
+
+@functools.lru_cache(maxsize=32)
+def _galerkin_cached(c_key, n_modes: int) -> CModeGalerkin:
+    a, b = _coefficients(c_key)
+    betas = []
+    for k in range(n_modes):
+        # even free-free modes: tan(beta/2) + tanh(beta/2) = 0, a root just above (4k + 3) pi / 2
+        centre = (4 * k + 3) * math.pi / 2
+        betas.append(scipy.optimize.brentq(lambda x: math.tan(x / 2) + math.tanh(x / 2), centre - 0.2,
+                                           centre + 0.2, xtol=1e-14))
+    betas = np.array(betas)
+    s = np.linspace(-0.5, 0.5, _GALERKIN_POINTS)
+    # phi = cos(beta s)/cos(beta/2) + cosh(beta s)/cosh(beta/2), its derivatives in closed form
+    phi, d1, d2 = [], [], []
+    for beta in betas:
+        cb, chb = math.cos(beta / 2), math.cosh(beta / 2)
+        phi.append(np.cos(beta * s) / cb + np.cosh(beta * s) / chb)
+        d1.append(beta * (-np.sin(beta * s) / cb + np.sinh(beta * s) / chb))
+        d2.append(beta**2 * (-np.cos(beta * s) / cb + np.cosh(beta * s) / chb))
+    phi, d1, d2 = (np.array(x) for x in (phi, d1, d2))
+    norm = np.sqrt(scipy.integrate.trapezoid(phi * phi, s, axis=1))[:, None]
+    phi, d1, d2 = phi / norm, d1 / norm, d2 / norm
+    a1_phi = -(1.0 / 8.0) * ((0.25 - s**2) * d2 - 2.0 * s * d1) + a * s * d1 / 4.0 + b * phi / 2.0
+    coupling = scipy.integrate.trapezoid(phi[:, None, :] * a1_phi[None, :, :], s, axis=2)
+    return CModeGalerkin(None if c_key is None else float(c_key), betas, coupling)
+
+
+def c_mode_galerkin(c: float | None = None, n_modes: int = 4) -> CModeGalerkin:
+    """The C shape modes on ``n_modes`` even free-free beam modes (:class:`CModeGalerkin`); cached."""
+    key = None if c is None or np.isinf(c) else round(abs(float(c)), 12)
+    _coefficients(key)
+    if n_modes < 1:
+        raise ValueError(f"n_modes = {n_modes}: need at least 1")
+    return _galerkin_cached(key, int(n_modes))
+
+
+@dataclasses.dataclass(frozen=True)
+class FlipGain:
+    """Thermal C-mode fluctuations of a rotating straight filament, relative to equilibrium.
+
+    Attributes
+    ----------
+    mubar_over_c : float
+        Flow strength.
+    c : float or None
+        Slenderness.
+    angle_rad : ndarray
+        Axis angle from the flow direction, clockwise from near 0 to near -pi; the filament is
+        compressed while it lies in (-pi/2, 0).
+    gain : ndarray
+        rms of the first C mode over its equilibrium rms, ``sqrt(<a_1^2> / <a_1^2>_eq)``, at each
+        angle, for a filament in equilibrium at the first angle (the same for every lp/L).
+    """
+
+    mubar_over_c: float
+    c: float | None
+    angle_rad: np.ndarray
+    gain: np.ndarray
+
+    @property
+    def peak(self) -> float:
+        """The largest gain over the flip."""
+        return float(np.max(self.gain))
+
+
+def flip_mode_gain(mubar_over_c: float, c: float | None = None, *, start_rad: float = -math.radians(2.0),
+                   stop_rad: float = -math.pi + math.radians(2.0), n_angles: int = 177,
+                   n_modes: int = 4) -> FlipGain:
+    """Amplification of thermal C-mode bending by the compressional quadrant of one flip.
+
+    Linear response (local slender-body drag) of the even shape modes of a straight filament that
+    rotates with the flow (comment above): the Lyapunov equation of their covariance is integrated
+    over the axis angle from ``start_rad`` (equilibrium) to ``stop_rad``. Below the C-buckling
+    threshold the gain stays of order 1 (thermal bending, slightly amplified); above it, one
+    passage amplifies thermal bending by a finite factor. A flip then buckles with a Gaussian
+    amplitude of rms ``gain`` times the thermal one, so some flips stay nearly straight.
+
+    Parameters
+    ----------
+    mubar_over_c : float
+        Flow strength mubar/c (> 0).
+    c : float, optional
+        Slenderness; ``None`` for the large-c limit.
+    start_rad, stop_rad : float
+        First and last axis angle (rad), ``0 > start_rad > stop_rad > -pi``.
+    n_angles : int
+        Angles at which the gain is reported (evenly spaced).
+    n_modes : int
+        Even beam modes kept.
+
+    Returns
+    -------
+    FlipGain
+    """
+    if not mubar_over_c > 0:
+        raise ValueError(f"mubar_over_c = {mubar_over_c}: must be positive")
+    if not 0 > start_rad > stop_rad > -math.pi:
+        raise ValueError(f"angles {start_rad}, {stop_rad}: need 0 > start_rad > stop_rad > -pi")
+    g = c_mode_galerkin(c, n_modes)
+    # time in tau / (c + 2); the rotation rate mubar = (mubar/c) c in those units (c/(c+2) -> 1 for large c)
+    rate = float(mubar_over_c) * (1.0 if g.c is None else g.c / (g.c + 2.0))
+    lam = np.diag(g.betas**4)
+    var_eq = 1.0 / g.betas**4  # per unit L/lp
+    noise = 2.0 * np.eye(n_modes)  # per unit L/lp
+
+    def rhs(theta, y):
+        cov = y.reshape(n_modes, n_modes)
+        k = -lam - float(mubar_over_c) * math.sin(2.0 * theta) * g.coupling
+        dcov = k @ cov + cov @ k.T + noise
+        return (dcov / (-rate * math.sin(theta) ** 2)).ravel()  # d/dtheta = (d/dt) / (dtheta/dt)
+
+    angles = np.linspace(start_rad, stop_rad, int(n_angles))
+    sol = scipy.integrate.solve_ivp(rhs, (angles[0], angles[-1]), np.diag(var_eq).ravel(), t_eval=angles,
+                                    method="Radau", rtol=1e-8, atol=1e-14 * var_eq[0])
+    if not sol.success:
+        raise ValueError(f"flip_mode_gain: integration failed ({sol.message})")
+    return FlipGain(float(mubar_over_c), g.c, sol.t, np.sqrt(sol.y[0] / var_eq[0]))
 
 
 # ============================================================================ slenderness helpers
