@@ -97,6 +97,12 @@ How turns are classified (all thresholds are fields of :class:`TurnParams`)
    complete folds (each turning by ``onset_turning_rad``) on
    ``classify_median_samples`` event frames is buckled in a higher mode, an
    S shape, not a C: it is measured as a fold turn (item 3).
+   Near the threshold no rule separates C from tumble cleanly: one passage
+   through the compressional quadrant amplifies thermal bending by a finite
+   gain (about 8 in rms at mubar/c = 600, c = 13.3;
+   :func:`actintrack.theory.flip_mode_gain`), so some flips above the
+   threshold stay as straight as a tumble (docs/theory.md, "C buckling in
+   shear").
 3. A fold without a flip (delta chi < pi) needs centrelines: a fold is a
    stretch of same-sign (smoothed) curvature whose tangent turns by at least
    ``fold_min_turning_rad``. It is ``S`` when at least ``s_min_fraction`` of

@@ -132,8 +132,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweeps", type=Path, nargs="*", help="sweep folders with centrelines")
     parser.add_argument("--flips", type=int, default=2000, help="Monte Carlo flips per flow [2000]")
-    parser.add_argument("--start-deg", type=float, default=-10.0,
-                        help="axis angle where the turn window starts [-10]")
+    parser.add_argument("--start-deg", type=float, default=-5.0,
+                        help="axis angle where the turn window starts, in equilibrium [-5]")
     args = parser.parse_args(argv)
     c = SWEEP_C
     print(f"c = {c:.3f}: C threshold mubar/c = {c_mode_threshold(c):.1f} (local, continuum), "
