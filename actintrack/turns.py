@@ -117,7 +117,15 @@ Measures
   the mean over the plateau, as in the paper: the plateau level is the mode
   of E over the event (half-sample mode), the plateau the frames within
   ``(1 - plateau_fraction)`` of the fold energy of that level.
-  ``peak_energy`` always holds the plain maximum.
+  ``peak_energy`` always holds the plain maximum. A maximum over noisy
+  frames reads high: on movies rendered from simulations (SNR 10) the
+  processed per-frame E matches the resolution-filtered one (median -2 %,
+  robust sd 16 %; a circular arc of exact E = 2.000 reads 1.959 processed
+  and 1.958 filtered), yet a C turn's max E reads a median 6-11 % above
+  the run's own, and resampling those per-frame errors onto the run's own
+  series gives +8 %: the excess is the maximum's selection of upward errors,
+  not a biased reading (``benchmarks/bench_energy_reading.py``). Compare
+  maxima only between series of like noise.
 - ``min_omega``; ``delta_chi_rad = max(chi) - min(chi)`` of the wrapped chi
   over the turn (the paper's definition; about pi for tumbles and C buckles,
   less with coarse sampling); ``axis_rotation_rad``: the net rotation of the

@@ -10,7 +10,7 @@ finite gain, :func:`actintrack.theory.flip_mode_gain`), so its amplitude is Gaus
 2. a Monte Carlo of that linear model, sampled as the sweep samples (a frame every 0.25 strain),
    scored with the classifier's statistic: the largest |a_1| after a 3-frame running median over
    the frames up to the end of the compressional passage (axis rotated <= 3 pi / 4), the turn
-   window starting ``--start-deg`` before the band's edge. Printed: the C share at 600 when the
+   window starting in equilibrium at the axis angle ``--start-deg``. Printed: the C share at 600 when the
    cut keeps 90 % of the flips at 100 below it, and the reverse;
 3. for each sweep folder given (``actintrack sweep ... --centerlines``), the same frontier measured
    on the simulated flips with full-resolution shapes (a_1 of the stored centrelines, omega_raw),
