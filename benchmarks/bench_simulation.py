@@ -32,7 +32,9 @@ Run:  python benchmarks/bench_simulation.py            (about 15 minutes)
       python benchmarks/bench_simulation.py --quick    (N = 64 only, no 10x run)
       python benchmarks/bench_simulation.py --small-noise   (about 1 minute)
       python benchmarks/bench_simulation.py --movies --paths 3 --ensemble-strain 100
-          (the 10x-smaller-step comparison at the paper's three movies, N = 32; ~10 CPU-minutes)
+          (the 10x-smaller-step comparison at the paper's three movies, N = 32; ~10 CPU-minutes;
+          add --n 64 for the paper's N: 25 CPU-minutes, matched turns' max E within +2.5 / +4.3 / +5.0 %
+          (+- 3.7 / 3.8 / 7.8 % SE) and turn strains within +1.0 / +0.4 / +0.2 % of dt / 10)
       python benchmarks/bench_simulation.py --speed   (steps/s of the three mobility shapes, 1 minute)
 """
 
