@@ -537,6 +537,10 @@ def _image_stage(movie, indices, params: ProcessParams, cal: _Calibrate, quiet: 
                  finish=None) -> _ImageStage:
     """Detection pass, choice of the filament of interest, tables; ``finish(chosen, mapping)`` in between."""
     path = movie.path
+    if params.centerline.lp_px is None and cal.unit == "um" and cal.scale > 0:
+        # the junction bend bound of the centreline stage is physics: lp in pixels
+        params = dataclasses.replace(params, centerline=dataclasses.replace(
+            params.centerline, lp_px=params.physics.lp_um / cal.scale))
     run = _detect_and_track(movie, indices, params, quiet, on_frame=on_frame)
     if run.failed and len(run.failed) == len(indices):
         first = next(iter(run.failed.items()))

@@ -153,6 +153,15 @@ class CenterlineParams:
     end_hook_deg : float
         The turn (deg) between the end piece and the path beyond it that
         makes such a hook.
+    lp_px : float or None
+        Persistence length of the filaments (px; ``process`` sets it from
+        ``--lp-um`` and the pixel size). With it, the largest deflection
+        through a junction is the thermal range of a worm-like chain over
+        the junction's span (see :func:`actintrack.centerline.paths.junction_bend_bound`)
+        instead of ``max_deflection_deg``; None keeps ``max_deflection_deg``.
+    junction_bend_sigmas : float
+        How many standard deviations of that thermal deflection (plus the
+        branch directions' own error) a passage may deflect.
     """
 
     spur_length_px: float = 8.0
@@ -197,6 +206,8 @@ class CenterlineParams:
     ridge_low_snr: float = 3.0
     end_hook_px: float = 6.0
     end_hook_deg: float = 40.0
+    lp_px: float | None = None
+    junction_bend_sigmas: float = 2.5
 
     def __post_init__(self):
         if self.smoothing not in ("sure", "gcv", "none"):
