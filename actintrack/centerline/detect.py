@@ -688,6 +688,14 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 contour_length(spec["points"]), p_diag, segmentation.noise_sigma, params, (r0, c0),
                 mask_crop=mask, smoothed_crop=segmentation.smoothed[r0:r1, c0:c1],
                 threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
+            if "contact_rc" in spec and p_points is not None:
+                p_diag["contact_end"] = True
+                line = own[0][0] if own[0][0] is not None else own[0][3].get("best_guess_rc")
+                if line is None:
+                    p_diag["best_guess_rc"], p_points, p_status = p_points, None, "ambiguous"
+                else:
+                    p_points = end_on_line(p_points, spec["contact_rc"], np.asarray(line, dtype=float),
+                                           p_diag.get("psf_sigma_px", params.psf_sigma_px or 1.5), p_diag)
             own.append((p_points, p_status, p_len, p_diag, p_index, p_prior))
         for c_index in (match[2] if match else ()):
             # another known filament in this object that no trace has taken
@@ -737,6 +745,51 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
                 touches_border=touches_k, prior_index=prior_index, diagnostics=diag))
     return detections
+
+
+def end_on_line(points: np.ndarray, contact_rc, line: np.ndarray, psf_sigma: float, diag: dict | None = None,
+                reach_px: float = 12.0) -> np.ndarray:
+    """End a foot's centreline where it meets the filament it touches (a T).
+
+    The foot's end fit (:func:`actintrack.centerline.refine.fit_end`) reads
+    the other filament's light as its own continuation and runs on across
+    it: a line of PSF ``sigma`` crossed at angle ``theta`` falls to half its
+    height ``1.18 sigma / sin(theta)`` beyond its centre, where the fitted
+    edge then lies. A foot ends on the other's centreline (the filaments
+    touch; their diameters, 7-25 nm, are far below a pixel): the end nearer
+    ``contact_rc`` is cut at its closest approach to ``line`` within its last
+    ``reach_px`` (px) of arclength. Where the fitted end lies further beyond
+    than that half-height distance plus 2 px (the end fit's scatter), the
+    foot goes on across the line (a crossing whose short overhang the
+    skeleton pruned as a spur) and is left as it is, as is a foot that stops
+    short of the line.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=float)
+    contact = np.asarray(contact_rc, dtype=float)
+    flip = np.hypot(*(pts[0] - contact)) < np.hypot(*(pts[-1] - contact))
+    seq = pts[::-1] if flip else pts
+    s = arclength(seq)
+    tail = np.flatnonzero(s >= s[-1] - reach_px)
+    dense = _uniform(np.asarray(line, dtype=float), 0.25, min_points=2)
+    d, nearest = cKDTree(dense).query(seq[tail])
+    i = int(np.argmin(d))
+    k = int(tail[i])
+    if k >= len(seq) - 1 or k < 2:
+        return pts
+    foot_t = seq[min(k + 1, len(seq) - 1)] - seq[k - 1]
+    j = int(nearest[i])
+    line_t = dense[min(j + 4, len(dense) - 1)] - dense[max(j - 4, 0)]
+    sin_theta = abs(float(foot_t[0] * line_t[1] - foot_t[1] * line_t[0])) / max(
+        math.hypot(*foot_t) * math.hypot(*line_t), 1e-12)
+    overshoot = float(s[-1] - s[k])
+    if diag is not None:
+        diag["contact_overshoot_px"] = round(overshoot, 1)
+    if overshoot > 1.18 * psf_sigma / max(sin_theta, 0.3) + 2.0:
+        return pts
+    cut = seq[: k + 1]
+    return (cut[::-1] if flip else cut).copy()
 
 
 def _mean_distance_px(a: np.ndarray, b: np.ndarray) -> float:

@@ -162,6 +162,10 @@ class CenterlineParams:
     junction_bend_sigmas : float
         How many standard deviations of that thermal deflection (plus the
         branch directions' own error) a passage may deflect.
+    trace_contact_feet : bool
+        Trace a strand that stops, unpaired, at a junction of another
+        filament's trail (a T's foot) as its own filament ending at the
+        contact (off: such strands get no trace).
     """
 
     spur_length_px: float = 8.0
@@ -208,6 +212,7 @@ class CenterlineParams:
     end_hook_deg: float = 40.0
     lp_px: float | None = None
     junction_bend_sigmas: float = 2.5
+    trace_contact_feet: bool = True
 
     def __post_init__(self):
         if self.smoothing not in ("sure", "gcv", "none"):

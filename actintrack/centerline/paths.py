@@ -386,33 +386,55 @@ def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margi
     across, paired by tangent continuity: the pairing of least total
     deflection, see :func:`_best_pairings`), every junction it passes is
     paired with at least ``min_pairing_margin_deg`` to spare, and it is at
-    least ``min_length_px`` long. A branch that stops at the trail (a T's
-    foot, a "<") is no such strand: it ends at the junction, not at a tip.
+    least ``min_length_px`` long.
+
+    A strand that runs from a tip to a junction the trail passes through,
+    and stops there unpaired (the pairing found no branch it continues
+    straight into, with the junction's margin to spare), is a filament
+    whose end touches the trail's side: a T's foot. It is traced as its own
+    filament ending at the contact (``contact_rc``: the junction, on the
+    trail; :func:`actintrack.centerline.detect.detect_filaments` ends its
+    refined centreline on the trail's). The trail passes the junction, so
+    the foot cannot be the trail's own end touching its body (that trail
+    would end at the junction, and is judged by :func:`_judge_trail`).
 
     Returns a list of dicts: ``points`` (skeleton path, px), ``crossing_nodes``
-    (junctions it passes) and ``other_strands_rc`` (every edge it does not
-    use: the trail's light and the rest are not its own).
+    (junctions it passes or ends on), ``other_strands_rc`` (every edge it does
+    not use: the trail's light and the rest are not its own) and, for a
+    foot, ``contact_rc``.
     """
     used = {k for k, _ in main.steps}
     main_nodes = set(main.nodes)
+    passed = set(main.nodes[1:-1])
     min_margin = math.radians(params.min_pairing_margin_deg)
     out = []
     for strand in strands:
         if strand.closed or not strand.steps or any(k in used for k, _ in strand.steps):
             continue
-        if graph.kinds[strand.nodes[0]] != "tip" or graph.kinds[strand.nodes[-1]] != "tip":
-            continue
+        kinds = (graph.kinds[strand.nodes[0]], graph.kinds[strand.nodes[-1]])
+        contact = None
+        if kinds != ("tip", "tip"):
+            if sorted(kinds) != ["junction", "tip"] or not params.trace_contact_feet:
+                continue
+            end_node = strand.nodes[-1] if kinds[1] == "junction" else strand.nodes[0]
+            if end_node not in passed or margins.get(end_node, math.inf) < min_margin:
+                continue
+            contact = end_node
         inner = [n for n in strand.nodes[1:-1] if graph.kinds[n] == "junction"]
-        if not inner or not any(n in main_nodes for n in inner):
+        if contact is None and (not inner or not any(n in main_nodes for n in inner)):
             continue
         if any(margins.get(n, math.inf) < min_margin for n in inner):
             continue
         if _strand_length(graph, strand) < params.min_length_px:
             continue
         own = {k for k, _ in strand.steps}
-        out.append({"points": strand.points(graph),
-                    "crossing_nodes": [np.asarray(graph.nodes[n]).tolist() for n in sorted(set(inner))],
-                    "other_strands_rc": [graph.edges[k].points for k in range(len(graph.edges)) if k not in own]})
+        nodes = sorted(set(inner) | ({contact} if contact is not None else set()))
+        spec = {"points": strand.points(graph),
+                "crossing_nodes": [np.asarray(graph.nodes[n]).tolist() for n in nodes],
+                "other_strands_rc": [graph.edges[k].points for k in range(len(graph.edges)) if k not in own]}
+        if contact is not None:
+            spec["contact_rc"] = np.asarray(graph.nodes[contact], dtype=float)
+        out.append(spec)
     return out
 
 
