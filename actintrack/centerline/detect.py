@@ -41,11 +41,15 @@ def _match_priors(labels: np.ndarray, priors: list, radius: float, min_overlap: 
         for lab in np.flatnonzero(counts):
             overlap = counts[lab] / len(pts)
             if overlap >= min_overlap:
-                by_label.setdefault(int(lab), []).append((overlap, i))
+                by_label.setdefault(int(lab), []).append((overlap, prior.length_px, i))
     result = {}
     for lab, cands in by_label.items():
-        cands.sort(reverse=True)
-        result[lab] = (cands[0][1], cands[0][0], [i for _, i in cands[1:]])
+        # Of the known filaments lying on an object (overlap to 0.1), the
+        # longest first: the object's graph is resolved around it, and the
+        # others' crossings and contacts (a T's foot ends on it) are judged
+        # against its trace.
+        cands.sort(key=lambda c: (round(c[0], 1), c[1]), reverse=True)
+        result[lab] = (cands[0][2], cands[0][0], [i for _, _, i in cands[1:]])
     return result
 
 
