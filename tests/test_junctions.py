@@ -1,0 +1,135 @@
+"""Junctions, crossings and contacts (issue 13): the bend bound from lp, T feet, X partners, loops.
+
+Rendered movies of known truth from ``benchmarks/bench_topology.py``
+(0.103 um/px, PSF sigma 1.3 px, peak SNR about 10), scored by its
+``run_class``: ``right`` is the share of true filament-frames with an ``ok``
+row that is not a silent error (``|dL|/L > 5 %`` or energy score > 1),
+``one_id`` the worse filament's share of frames ``ok`` under its most
+frequent track id. Each test names the (frames, seed) where the rule it
+covers was seen to matter, and fails without that rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import bench_topology  # noqa: E402
+from actintrack.centerline import CenterlineParams  # noqa: E402
+from actintrack.centerline.paths import junction_bend_bound, junction_span_px  # noqa: E402
+from actintrack.render import image_center_um  # noqa: E402
+
+
+def _run(name: str, n_frames: int, seed: int, workdir: Path, **overrides) -> dict:
+    """One benchmark class at ``--frames n_frames --seed seed`` (overrides go to process_movie)."""
+    params = bench_topology.render_params(seed=11 + seed)
+    rng = np.random.default_rng(20240613 + seed)
+    frames_um = bench_topology.classes(n_frames, image_center_um(params), rng)[name]
+    return bench_topology.run_class(name, frames_um, params, workdir, overrides=overrides)
+
+
+def test_bend_bound_is_the_thermal_range_of_a_worm_like_chain():
+    # 2D worm-like chain: var(theta(s) - theta(0)) = s / lp. With the branch
+    # directions' own error (0.1 rad for the difference of two 10 px chords
+    # whose ends are off by half a pixel) in quadrature, the bound is 2.5
+    # of those sigmas. Actin (lp 17 um) at 0.103 um/px over a point
+    # junction's span (16 px): 2.5 sqrt(16 / 165 + 0.01) = 0.818 rad (47 deg).
+    lp_px = 17.0 / 0.103
+    actin = CenterlineParams(lp_px=lp_px)
+    span = junction_span_px(0.0)
+    assert span == pytest.approx(16.0)
+    assert junction_bend_bound(actin, span) == pytest.approx(2.5 * math.sqrt(span / lp_px + 0.01), rel=1e-12)
+    assert math.degrees(junction_bend_bound(actin, span)) == pytest.approx(46.9, abs=0.1)
+    # a wider merged junction spans more filament, so it may bend more, as sqrt(span)
+    assert junction_bend_bound(actin, junction_span_px(4.0)) > junction_bend_bound(actin, span)
+    # a microtubule (lp 5 mm) is nearly straight through a junction: about
+    # the direction error alone is left, 2.5 sqrt(16 / 48544 + 0.01) = 14.6 deg
+    stiff = CenterlineParams(lp_px=5000.0 / 0.103)
+    assert math.degrees(junction_bend_bound(stiff, span)) == pytest.approx(14.6, abs=0.1)
+    # a bend predicted by the previous frame: two independent thermal deflections
+    assert junction_bend_bound(actin, span, predicted=True) == pytest.approx(
+        2.5 * math.sqrt(2 * span / lp_px + 0.01), rel=1e-12)
+    # without a persistence length the geometric limit stays
+    assert junction_bend_bound(CenterlineParams(), span) == pytest.approx(math.radians(50.0))
+
+
+def test_process_hands_the_centreline_stage_lp_in_pixels(tmp_path, monkeypatch):
+    # --lp-um and the pixel size make the junction bound physics: lp_px = lp_um / pixel size.
+    import actintrack.process as process
+    from actintrack.flow import Physics
+
+    seen = []
+    original = process.detect_filaments
+
+    def spy(frame, segment_params, centerline_params, **kwargs):
+        seen.append(centerline_params.lp_px)
+        return original(frame, segment_params, centerline_params, **kwargs)
+
+    monkeypatch.setattr(process, "detect_filaments", spy)
+    params = bench_topology.render_params()
+    frames_um = bench_topology.classes(2, image_center_um(params), np.random.default_rng(1))["X 90deg"]
+    path = tmp_path / "x.tif"
+    bench_topology.render_movie(frames_um, params, path, frame_interval_s=0.1)
+    process.process_movie(path, out=tmp_path / "out", quiet=True, overlay=False, physics=Physics(lp_um=9.0))
+    assert seen and all(v == pytest.approx(9.0 / bench_topology.PIXEL_SIZE_UM) for v in seen)
+
+
+def test_a_t_foot_is_traced_as_its_own_filament_ending_at_the_contact(tmp_path):
+    # A 5 um filament whose end touches the side of an 8 um one: before, the
+    # foot (a skeleton branch stopping at the junction) got no trace and the
+    # class was 50 % ok. Now both filaments are ok in at least 90 % of the
+    # frames (the issue's target), the foot's end cut on the other's
+    # centreline (its end fit would read the other's light as its own and
+    # run on across it: about 2 px, 4 % long), lengths right to 2 % in median.
+    r = _run("T contact", 8, 0, tmp_path)
+    assert r["right"] >= 0.9 and r["n_silent"] == 0, r
+    assert r["dL_med"] < 0.02, r
+
+
+def test_the_longest_known_filament_of_an_object_is_traced_first(tmp_path):
+    # T contact, 16 frames, seed 2: when the object's best-matching prior
+    # was the foot's (both lie wholly on the object; the tie went to either),
+    # its trail stopped at the junction (ambiguous) and the foot was lost in
+    # every other frame: one id for 44-50 % of its frames. The longer
+    # filament first, its foot is traced against it in every frame.
+    r = _run("T contact", 16, 2, tmp_path)
+    assert r["one_id"] >= 0.9 and r["right"] >= 0.9 and r["n_silent"] == 0, r
+
+
+def test_a_crossing_whose_overhang_was_pruned_is_not_cut_at_the_other(tmp_path):
+    # X 90 deg, 8 frames, seed 0, frame 1: the sliding filament's end
+    # reaches 0.5 um beyond the other, a stub the skeleton prunes, so its
+    # strand stops at the junction like a T foot. Cut on the other's
+    # centreline it came out ok 8 % short; its end fit runs on to its true
+    # end well beyond the other's half height, and that end is kept.
+    r = _run("X 90deg", 8, 0, tmp_path)
+    assert r["n_silent"] == 0 and r["right"] >= 0.9, r
+
+
+def test_feet_are_left_alone_when_switched_off(tmp_path):
+    # the switch restores the old behaviour: the foot is not traced
+    r = _run("T contact", 6, 0, tmp_path, trace_contact_feet=False)
+    assert r["right"] <= 0.6, r
+
+
+def test_an_alpha_loop_passing_its_crossing_is_traced_in_every_frame(tmp_path):
+    # Alpha loop, 8 frames, seed 0: frame 1 (loop 2.3 um across) was
+    # ambiguous: its true trail joins two branches the junction's pairing
+    # left unpaired (each bends too much to continue another straight),
+    # which counted as breaking the pairing. Only a trail that takes a
+    # branch the pairing gave to another breaks it now; the bend is for
+    # the bound and the prior to judge.
+    r = _run("alpha loop", 8, 0, tmp_path)
+    assert r["right"] == 1.0 and r["n_silent"] == 0, r
+
+
+def test_params_round_trip_with_the_new_fields():
+    p = CenterlineParams(lp_px=12.5, junction_bend_sigmas=3.0, trace_contact_feet=False)
+    assert dataclasses.replace(p).to_dict()["lp_px"] == 12.5
