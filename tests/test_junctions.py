@@ -53,9 +53,6 @@ def test_bend_bound_is_the_thermal_range_of_a_worm_like_chain():
     # the direction error alone is left, 2.5 sqrt(16 / 48544 + 0.01) = 14.6 deg
     stiff = CenterlineParams(lp_px=5000.0 / 0.103)
     assert math.degrees(junction_bend_bound(stiff, span)) == pytest.approx(14.6, abs=0.1)
-    # a bend predicted by the previous frame: two independent thermal deflections
-    assert junction_bend_bound(actin, span, predicted=True) == pytest.approx(
-        2.5 * math.sqrt(2 * span / lp_px + 0.01), rel=1e-12)
     # without a persistence length the geometric limit stays
     assert junction_bend_bound(CenterlineParams(), span) == pytest.approx(math.radians(50.0))
 
@@ -119,13 +116,15 @@ def test_feet_are_left_alone_when_switched_off(tmp_path):
     assert r["right"] <= 0.6, r
 
 
-def test_an_alpha_loop_passing_its_crossing_is_traced_in_every_frame(tmp_path):
-    # Alpha loop, 8 frames, seed 0: frame 1 (loop 2.3 um across) was
-    # ambiguous: its true trail joins two branches the junction's pairing
-    # left unpaired (each bends too much to continue another straight),
-    # which counted as breaking the pairing. Only a trail that takes a
-    # branch the pairing gave to another breaks it now; the bend is for
-    # the bound and the prior to judge.
+def test_an_alpha_loop_is_paired_within_actin_s_thermal_bend_range(tmp_path):
+    # Alpha loop, 8 frames, seed 0, frame 0 (no prior): two branches of its
+    # crossing that deflect by 47-50 deg from each other were paired under
+    # the geometric 50 deg limit, and the trail ended at the junction
+    # (ambiguous; the track then started a frame late). Actin's thermal
+    # range over the junction's span (lp 17 um: 47 deg) leaves them
+    # unpaired and the loop is traced through its crossing. A narrow
+    # margin (3 deg), stated as such: the test pins the lp bound, not a
+    # robust gain.
     r = _run("alpha loop", 8, 0, tmp_path)
     assert r["right"] == 1.0 and r["n_silent"] == 0, r
 

@@ -105,14 +105,28 @@ def test_both_filaments_of_an_x_are_traced(results, name):
     assert r["ok"] >= 0.8 and r["one_id"] >= 0.6, r
 
 
-@pytest.mark.parametrize("name", NOT_YET + TWO_FILAMENTS)
-@pytest.mark.xfail(strict=True, reason="issue 13 part 2: strands the mask merges, crossing partners "
-                                       "and contacts are not resolved yet")
+#: Crossing classes that meet the issue's targets here since a T foot (and an
+#: X partner whose end lies on the other, its overhang pruned) is traced as
+#: its own filament and the longest known filament of an object goes first.
+MET = ["X 60deg", "X 90deg"]
+
+
+@pytest.mark.parametrize("name", NOT_YET + [n for n in TWO_FILAMENTS if n not in MET])
+@pytest.mark.xfail(strict=True, reason="issue 13 part 2: strands the mask merges, the 30 deg crossing's "
+                                       "shared overlap edge and the '<' are not resolved yet; the T is "
+                                       "at 83-100 % here (its first frame has no prior)")
 def test_unresolved_classes_against_the_targets(results, name):
     r = results[name]
     assert r["right"] >= 0.9
     if name in TWO_FILAMENTS:
         assert r["one_id"] >= 0.9
+
+
+@pytest.mark.parametrize("name", MET)
+def test_crossings_meet_the_targets(results, name):
+    # each filament ok (and right) in at least 90 % of its frames, under one track id
+    r = results[name]
+    assert r["right"] >= 0.9 and r["one_id"] >= 0.9, r
 
 
 @pytest.mark.slow

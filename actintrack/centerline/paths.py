@@ -55,16 +55,6 @@ def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
     return _end_direction(pts, near=near, far=near + _CHORD_PX)
 
 
-def _outward_point(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
-    """Where :func:`_outward` measures edge ``k``'s direction: the middle of its chord (px)."""
-    e = graph.edges[k]
-    pts = e.points if end == 0 else e.points[::-1]
-    node = e.a if end == 0 else e.b
-    s = arclength(pts)
-    at = min(_NEAR_PX + graph.radius.get(node, 0.0) + 0.5 * _CHORD_PX, s[-1])
-    return np.array([np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])])
-
-
 def junction_span_px(radius_px: float) -> float:
     """Arclength (px) between the two tangents a passage through a junction compares.
 
@@ -76,12 +66,12 @@ def junction_span_px(radius_px: float) -> float:
     return 2.0 * (_NEAR_PX + radius_px + 0.5 * _CHORD_PX)
 
 
-def junction_bend_bound(params: CenterlineParams, span_px: float, predicted: bool = False) -> float:
+def junction_bend_bound(params: CenterlineParams, span_px: float) -> float:
     """Largest deflection (rad) one filament can show between the tangents of a junction passage.
 
     Without a persistence length (``params.lp_px`` None) this is
     ``max_deflection_deg``. With one, it is physics: a filament of
-    persistence length ``lp`` confined near a surface is a worm-like chain
+    persistence length ``lp`` lying near a surface is a worm-like chain
     whose tangent angle diffuses along its arclength,
     ``<(theta(s) - theta(0))^2> = s / lp`` (2D), so over the junction's span
     ``s`` (:func:`junction_span_px`) the thermal deflection has the standard
@@ -94,20 +84,18 @@ def junction_bend_bound(params: CenterlineParams, span_px: float, predicted: boo
     47 deg, about the 50 deg the geometry alone used to take; a microtubule
     (lp of millimetres) bends at most about 15 deg there.
 
-    Flow-driven bends (a U turn's fold, a dynein-driven loop) are far
-    tighter than thermal ones (radii down to 0.2 um: several radians over
-    the span) but not random: they persist from frame to frame, so they are
-    predicted by the previous frame's centreline (``predicted``: the
-    deflection is then compared with the prior's deflection over the same
-    stretch, and the two thermal deflections are independent, as frames are
-    much further apart than a 2 um segment's relaxation time, doubling the
-    thermal variance).
+    Flow- and motor-driven bends (a U turn's fold, a dynein-driven loop) are
+    far tighter than thermal ones (radii down to 0.2 um: several radians over
+    the span). They are not random: they persist from frame to frame, so the
+    previous frame's centreline could predict them at a junction; that is
+    not built (a bend that travels along the filament between frames, as in
+    mt_dynein_loops, is not where the prior had it). Such a bend merged with
+    a crossing into one junction is refused, not guessed.
     """
     if params.lp_px is None or not params.lp_px > 0:
         return math.radians(params.max_deflection_deg)
     tangent_error = math.sqrt(2.0) * 0.5 * math.sqrt(2.0) / _CHORD_PX
-    thermal = (2.0 if predicted else 1.0) * span_px / params.lp_px
-    return params.junction_bend_sigmas * math.sqrt(thermal + tangent_error**2)
+    return params.junction_bend_sigmas * math.sqrt(span_px / params.lp_px + tangent_error**2)
 
 
 def _best_pairings(dirs: list, max_deflection: float) -> list:
@@ -446,113 +434,31 @@ def _trail_key(trail: _Strand) -> tuple:
     return min(forward, backward)
 
 
-def _signed_angle(u: np.ndarray, v: np.ndarray) -> float:
-    """Signed angle (rad) turning direction ``u`` into ``v``."""
-    return math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u[0] * v[0] + u[1] * v[1]))
-
-
-def _passages(graph: SkeletonGraph, strand: _Strand) -> list:
-    """Each junction passage of a strand: (node, signed deflection (rad), in point, out point, in heading).
-
-    The deflection turns the arriving heading (the reverse of the arriving
-    branch's outward direction) into the leaving one; the points are where
-    those directions are measured (:func:`_outward_point`).
-    """
+def _passage_deflections(graph: SkeletonGraph, strand: _Strand) -> list:
+    """(node, deflection (rad)) of a strand at each junction it passes through."""
     out = []
     for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
-        end_in, end_out = (0 if r1 else 1), (1 if r2 else 0)
-        heading_in = -_outward(graph, k1, end_in)
-        heading_out = _outward(graph, k2, end_out)
-        out.append((node, _signed_angle(heading_in, heading_out), _outward_point(graph, k1, end_in),
-                    _outward_point(graph, k2, end_out), heading_in))
+        d_in = _outward(graph, k1, 1 if not r1 else 0)
+        d_out = _outward(graph, k2, 0 if not r2 else 1)
+        out.append((node, math.acos(float(np.clip(-np.dot(d_in, d_out), -1.0, 1.0)))))
     return out
 
 
-def _passage_deflections(graph: SkeletonGraph, strand: _Strand) -> list:
-    """Unsigned deflection (rad) of a strand at each junction it passes through."""
-    return [abs(p[1]) for p in _passages(graph, strand)]
-
-
-class _PriorBends:
-    """The previous frame's centreline as the prediction of a filament's bends.
-
-    For a passage through a junction, the prior's points nearest to the two
-    places where the passage's directions are measured (within
-    ``reach_px``, running the same way as the trail arrives, and no further
-    apart along the prior than ``max_span_px``: the same pass, not the
-    other strand of a loop) give the prior's own deflection over that
-    stretch, signed along the trail's direction of travel.
-    """
-
-    def __init__(self, prior: Prior, reach_px: float):
-        self.points = np.asarray(prior.points_rc, dtype=float)
-        self.s = arclength(self.points)
-        t = np.gradient(self.points, axis=0)
-        self.tangents = t / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12)[:, None]
-        self.reach = reach_px
-
-    def _nearest(self, point: np.ndarray, heading: np.ndarray | None):
-        d = np.hypot(self.points[:, 0] - point[0], self.points[:, 1] - point[1])
-        if heading is not None:
-            # running along the heading either way (the direction of travel is settled below)
-            d = np.where(np.abs(self.tangents @ heading) >= math.cos(math.radians(45.0)), d, np.inf)
-        i = int(np.argmin(d))
-        return i if d[i] <= self.reach else None
-
-    def deflection(self, p_in: np.ndarray, p_out: np.ndarray, heading_in: np.ndarray,
-                   max_span_px: float) -> float | None:
-        i = self._nearest(p_in, heading_in)
-        j = self._nearest(p_out, None)
-        if i is None or j is None or i == j or abs(self.s[j] - self.s[i]) > max_span_px:
-            return None
-        sign = 1.0 if j > i else -1.0  # travel along the prior from i to j
-        if sign * float(self.tangents[i] @ heading_in) < 0:
-            return None  # the prior runs the other way here: not this passage
-        return _signed_angle(sign * self.tangents[i], sign * self.tangents[j])
-
-
-def _passes_bend_bound(graph: SkeletonGraph, cand: _Strand, params: CenterlineParams,
-                       bends: "_PriorBends | None") -> bool:
-    """Whether every junction passage of a candidate is a bend one filament can make.
-
-    A passage may deflect by up to :func:`junction_bend_bound` from straight,
-    or, where the prior predicts the bend there (:class:`_PriorBends`), by up
-    to the (wider, two-frame) bound from the prior's own deflection: a tight
-    flow- or motor-driven bend that the junction merged with a crossing.
-    """
-    for node, theta, p_in, p_out, heading_in in _passages(graph, cand):
-        span = junction_span_px(graph.radius.get(node, 0.0))
-        if abs(theta) <= junction_bend_bound(params, span):
-            continue
-        if bends is None:
-            return False
-        predicted = bends.deflection(p_in, p_out, heading_in, 2.0 * span + 10.0)
-        if predicted is None:
-            return False
-        residual = abs(math.remainder(theta - predicted, 2.0 * math.pi))
-        if residual > junction_bend_bound(params, span, predicted=True):
-            return False
-    return True
+def _passes_bend_bound(graph: SkeletonGraph, cand: _Strand, params: CenterlineParams) -> bool:
+    """Whether every junction passage of a candidate deflects within :func:`junction_bend_bound`."""
+    return all(theta <= junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0)))
+               for node, theta in _passage_deflections(graph, cand))
 
 
 def _against_pairing(graph: SkeletonGraph, strand: _Strand, partner: dict, margins: dict,
                      min_margin: float) -> bool:
-    """Whether a strand breaks a confident pairing at a junction it passes.
-
-    It does when it arrives on, or leaves by, a branch that the junction's
-    pairing (margin at least ``min_margin``) gave to another branch. Two
-    branches the pairing left unpaired (each bends too much to continue any
-    other straight) may be joined: whether one filament can make that bend
-    is for the bend bound and the prior to say (:func:`_passes_bend_bound`).
-    """
+    """Whether a strand passes a confidently paired junction other than as paired."""
     for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
         if margins.get(node, math.inf) < min_margin:
             continue
         arriving = (k1, 0) if r1 else (k1, 1)
         leaving = (k2, 1) if r2 else (k2, 0)
-        if partner.get(arriving) == leaving:
-            continue
-        if arriving in partner or leaving in partner:
+        if partner.get(arriving) != leaving:
             return True
     return False
 
@@ -575,18 +481,17 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     junctions over pi (weight 0.1); the margin between the best and the
     second-best score is recorded (``prior_cost_margin``).
     """
-    bends = _PriorBends(prior, reach_px=2.0 * params.prior_match_radius_px)
     candidates, seen, n_cornered = [], set(), 0
     for cand in _trails(graph, params.max_trails) + [s for s in strands if not s.closed]:
         key = _trail_key(cand)
         if key in seen:
             continue
         seen.add(key)
-        if not _passes_bend_bound(graph, cand, params, bends) or _against_pairing(
+        if not _passes_bend_bound(graph, cand, params) or _against_pairing(
                 graph, cand, partner, margins, math.radians(params.min_pairing_margin_deg)):
             n_cornered += 1
             continue
-        candidates.append((cand, sum(_passage_deflections(graph, cand))))
+        candidates.append((cand, sum(theta for _, theta in _passage_deflections(graph, cand))))
     info = {"n_candidates": len(candidates), "n_cornered_candidates": n_cornered}
     if not candidates:
         return None, info
