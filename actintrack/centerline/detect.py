@@ -11,7 +11,7 @@ from ..segment import Segmentation, SegmentParams, as_float_image, segment_frame
 from ..shape import arclength, center_of_mass, contour_length, curvature
 from .graph import prune_graph, skeleton_graph
 from .params import CenterlineParams, Detection, Prior
-from .paths import resolve_path
+from .paths import merge_crossing_overlaps, resolve_path
 from .refine import (_remap, _running_median, _runs, _smooth_resample, _uniform, refine_centerline,
                      smooth_points)
 
@@ -176,6 +176,9 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         return None, "too_small", float(n_skel), diag
     graph = skeleton_graph(skeleton_crop, offset_rc)
     prune_graph(graph, params.spur_length_px, params.junction_merge_px, params.min_loop_px)
+    overlaps = merge_crossing_overlaps(graph, params)
+    if overlaps:
+        diag["crossing_overlaps"] = len(overlaps)
     skeleton_length = graph.total_length
     choice = resolve_path(graph, params, prior)
     other_strands = choice.info.pop("other_strands_rc", [])

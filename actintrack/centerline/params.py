@@ -166,6 +166,11 @@ class CenterlineParams:
         Trace a strand that stops, unpaired, at a junction of another
         filament's trail (a T's foot) as its own filament ending at the
         contact (off: such strands get no trace).
+    crossing_overlap_px : float
+        Longest edge (px) between two junctions that may be the overlap of
+        a shallow crossing, both filaments passing along it (see
+        :func:`actintrack.centerline.paths.merge_crossing_overlaps`); 0
+        turns the merge off.
     """
 
     spur_length_px: float = 8.0
@@ -213,6 +218,7 @@ class CenterlineParams:
     lp_px: float | None = None
     junction_bend_sigmas: float = 2.5
     trace_contact_feet: bool = True
+    crossing_overlap_px: float = 30.0
 
     def __post_init__(self):
         if self.smoothing not in ("sure", "gcv", "none"):

@@ -275,6 +275,68 @@ def _mean_distance(a: np.ndarray, b: np.ndarray) -> float:
     return 0.5 * (d.min(axis=1).mean() + d.min(axis=0).mean())
 
 
+def _node_pairing(graph: SkeletonGraph, node: int, params: CenterlineParams):
+    """(ends, best cost, best pairs, margin) of one junction's branch pairing."""
+    ends = _edge_ends_at(graph, node)
+    dirs = [_outward(graph, k, end) for k, end in ends]
+    options = _best_pairings(dirs, junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0))))
+    margin = options[1][0] - options[0][0] if len(options) > 1 else math.inf
+    return ends, options[0][0], options[0][1], margin
+
+
+def merge_crossing_overlaps(graph: SkeletonGraph, params: CenterlineParams) -> list:
+    """Make the two junctions of a shallow crossing one node where that explains it better (in place).
+
+    Two filaments crossing at a shallow angle stay within the blur of each
+    other over a stretch of ``2 w / tan(theta)`` (``w`` the mask's half
+    width), which the skeleton turns into one edge between two junctions of
+    three branches each (at 30 deg, 12-20 px). Paired at each junction
+    alone, the branches are ambiguous (the shared edge's direction is the
+    average of the two filaments'); as one node of four branches (the
+    edge contracted, :func:`actintrack.centerline.graph._contract_edge`),
+    each filament runs straight through it. The contraction is kept when
+    that pairing joins every branch of one junction to one of the other
+    (both filaments pass through the overlap) with at least
+    ``min_pairing_margin_deg`` to spare and better than either junction
+    alone, and the edge is no longer than ``crossing_overlap_px``.
+
+    Returns the positions (px) of the merged nodes.
+    """
+    import copy
+
+    from .graph import _contract_edge
+
+    merged = []
+    if params.crossing_overlap_px <= 0:
+        return merged
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    for _ in range(len(graph.edges)):
+        deg = graph.degrees()
+        done = True
+        for k, e in enumerate(graph.edges):
+            if (e.a == e.b or graph.kinds[e.a] != "junction" or graph.kinds[e.b] != "junction"
+                    or deg[e.a] != 3 or deg[e.b] != 3 or e.length > params.crossing_overlap_px):
+                continue
+            alone = min(_node_pairing(graph, e.a, params)[3], _node_pairing(graph, e.b, params)[3])
+            side_a = {(j, end) for j, end in _edge_ends_at(graph, e.a) if j != k}
+            trial = copy.deepcopy(graph)
+            _contract_edge(trial, k)
+            # the edges after k moved down by one in the trial graph
+            renumber = {j: (j if j < k else j - 1) for j in range(len(graph.edges)) if j != k}
+            from_a = {(renumber[j], end) for j, end in side_a}
+            ends, _, pairs, margin = _node_pairing(trial, e.a, params)
+            through = len(pairs) == 2 and all((ends[i] in from_a) != (ends[j] in from_a) for i, j in pairs)
+            if through and margin >= min_margin and margin > alone:
+                graph.nodes, graph.kinds, graph.edges, graph.radius = (trial.nodes, trial.kinds, trial.edges,
+                                                                       trial.radius)
+                merged.append(np.asarray(graph.nodes[e.a], dtype=float))
+                done = False
+                break
+        if done:
+            break
+    return merged
+
+
 @dataclass
 class PathChoice:
     """Result of :func:`resolve_path`."""
