@@ -110,6 +110,17 @@ def test_a_crossing_whose_overhang_was_pruned_is_not_cut_at_the_other(tmp_path):
     assert r["n_silent"] == 0 and r["right"] >= 0.9, r
 
 
+def test_a_shallow_crossing_s_overlap_is_one_node_of_two_filaments(tmp_path):
+    # X 30 deg, 8 frames, seed 0: in frames 3-4 the two filaments stay
+    # within the blur over 16 px, one skeleton edge between two junctions
+    # of three branches each, each paired with margins of 7-17 deg
+    # (ambiguous): 44 % of the filament-frames ok. As one node of four
+    # branches they pair straight through it with a margin of about 85 deg,
+    # and both filaments are traced: 62 %, no silent error.
+    r = _run("X 30deg", 8, 0, tmp_path)
+    assert r["right"] >= 0.6 and r["n_silent"] == 0, r
+
+
 def test_feet_are_left_alone_when_switched_off(tmp_path):
     # the switch restores the old behaviour: the foot is not traced
     r = _run("T contact", 6, 0, tmp_path, trace_contact_feet=False)
