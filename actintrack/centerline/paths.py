@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..shape import arclength
+from ..shape import arclength, contour_length
 from .graph import SkeletonGraph
 from .params import CenterlineParams, Prior
 
@@ -230,6 +230,21 @@ def _strand_length(graph: SkeletonGraph, strand: _Strand) -> float:
     return float(sum(graph.edges[k].length for k, _ in strand.steps))
 
 
+def _trail_length(graph: SkeletonGraph, strand: _Strand) -> float:
+    """Contour length (px) of a strand's skeleton path, smoothed, to compare with a prior's.
+
+    An 8-connected pixel chain is longer than the line it digitises (by up
+    to 8 %, at 22.5 deg: each diagonal step counts sqrt 2), which a filament
+    of known length cannot afford when trails are told apart by a few
+    percent; four passes of [1, 2, 1] / 4 smoothing take the staircase out
+    (a rendered 9 um rod: 91.5 px as a chain, 86.0 smoothed, 87.4 true; the
+    ends the skeleton misses are added by the caller).
+    """
+    from .refine import _binomial_smooth
+
+    return float(contour_length(_binomial_smooth(strand.points(graph), 4)))
+
+
 def _trails(graph: SkeletonGraph, max_trails: int) -> list:
     """Edge-simple trails between tips (each edge at most once), as _Strands."""
     adjacency: dict = {}
@@ -411,7 +426,7 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
         # runs where the prior ran (mean distance under 3 px): the prior
         # says where the end is.
         pts = main.points(graph)
-        length = _strand_length(graph, main) + end_allowance_px
+        length = _trail_length(graph, main) + end_allowance_px
         rel = (length - prior.length_px) / prior.length_px
         dist = _mean_distance(pts, np.asarray(prior.points_rc, dtype=float))
         info["trail_vs_prior"] = (round(rel, 4), round(dist, 2))
@@ -561,7 +576,7 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     scored = []
     for cand, turning in candidates:
         pts = cand.points(graph)
-        length = _strand_length(graph, cand) + end_allowance_px
+        length = _trail_length(graph, cand) + end_allowance_px
         length_err = abs(length - prior.length_px) / prior.length_px
         dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
         scored.append((length_err + 0.5 * dist + 0.1 * turning / math.pi, len(scored)))
