@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -181,6 +182,14 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         diag["crossing_overlaps"] = len(overlaps)
     skeleton_length = graph.total_length
     choice = resolve_path(graph, params, prior)
+    if choice.info.get("ends_meeting"):
+        ratio = _stem_light_ratio(choice.info.pop("stem_rc"), choice.info.pop("arms_rc"), smoothed_crop, offset_rc)
+        choice.info["stem_light_ratio"] = round(ratio, 2)
+        if not ratio >= params.min_stem_light_ratio:
+            # the stem is not both filaments' ends: one filament passes on
+            # into it (a shallow crossing whose partner ends in the band)
+            choice = resolve_path(graph, dataclasses.replace(params, contact_stem_px=0.0), prior)
+            choice.info["stem_light_ratio"] = round(ratio, 2)
     other_strands = choice.info.pop("other_strands_rc", [])
     diag.update(choice.info)
     if choice.points is not None:
@@ -192,9 +201,105 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         return None, choice.status, float(skeleton_length), diag
     for partner in diag.get("partners", ()):
         partner["pruned"] = graph.pruned
-    return trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
-                      skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
-                      threshold, blur_sigma_px)
+    result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
+                        skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
+                        threshold, blur_sigma_px)
+    if result[1] == "ambiguous" and diag.get("corner") and len(graph.edges) == 1 and params.contact_stem_px > 0:
+        split = _split_at_corner(choice.points, params)
+        if split is not None:
+            # two filaments whose ends meet in a "<" (their merged ends
+            # pruned as a spur): each arm its own filament, ending at the
+            # vertex, judged by the same rules
+            first, second, vertex = split
+            diag = {"n_junctions": 0, "n_edges": 1, "ends_meeting": True, "corner_split": True,
+                    "partners": [{"points": second, "crossing_nodes": [vertex], "other_strands_rc": [first],
+                                  "pruned": graph.pruned}]}
+            return trace_path(signal, first, [vertex], graph.pruned, [second], contour_length(first), diag,
+                              noise_sigma, params, offset_rc, mask_crop, smoothed_crop, threshold, blur_sigma_px)
+    return result
+
+
+def _stem_light_ratio(stem: np.ndarray, arms: list, smoothed_crop: np.ndarray | None, offset_rc) -> float:
+    """Light on the outer half of a "Y"'s stem over the light on its arms (smoothed image).
+
+    Where two filaments' ends meet in a "<", the stem is both ends within
+    the blur, twice one line's light out to the vertex; where one filament
+    passes on into the stem and the other ends in the band, the stem's
+    outer half is one line. The outer half (from its middle to 3 px before
+    the tip, where the end's fall-off begins) is compared with the arms
+    beyond 10 px from the junction and their tips. NaN without an image.
+    """
+    if smoothed_crop is None:
+        return float("nan")
+    off = np.asarray(offset_rc, dtype=float)
+
+    def values(points, start, stop):
+        pts = np.asarray(points, dtype=float)
+        s = arclength(pts)
+        keep = (s >= start) & (s <= s[-1] - stop)
+        rc = np.rint(pts[keep] - off).astype(int)
+        rc[:, 0] = np.clip(rc[:, 0], 0, smoothed_crop.shape[0] - 1)
+        rc[:, 1] = np.clip(rc[:, 1], 0, smoothed_crop.shape[1] - 1)
+        return smoothed_crop[rc[:, 0], rc[:, 1]]
+
+    stem = np.asarray(stem, dtype=float)
+    outer = values(stem, 0.5 * contour_length(stem), 3.0)
+    arm_light = np.concatenate([values(a, 10.0, 10.0) for a in arms])
+    if not len(outer) or not len(arm_light) or not np.median(arm_light) > 0:
+        return float("nan")
+    return float(np.median(outer) / np.median(arm_light))
+
+
+def _split_at_corner(path: np.ndarray, params: CenterlineParams):
+    """The two arms of a skeleton path that turns a corner: (first, second, vertex) or None.
+
+    The corner is the point of largest curvature of the lightly smoothed
+    path; the arms run from each tip to it (the first is the longer), each
+    at least ``min_length_px`` long. A turn of less than 90 deg is no "<"
+    of two filaments (the arms of a "<" meet at 20-60 deg: the path turns
+    by 120-160 deg).
+    """
+    from .refine import _binomial_smooth
+
+    pts = np.asarray(path, dtype=float)
+    if len(pts) < 9:
+        return None
+    smooth = _binomial_smooth(pts, 4)
+    s = arclength(smooth)
+    _, kappa = curvature(smooth)
+    k_vertex = np.zeros(len(smooth))
+    k_vertex[1:-1] = 0.5 * (np.abs(kappa[:-1]) + np.abs(kappa[1:]))
+    inner = (s >= params.min_length_px) & (s <= s[-1] - params.min_length_px)
+    if not inner.any():
+        return None
+    i = int(np.argmax(np.where(inner, k_vertex, -1.0)))
+    a, b = smooth[i] - smooth[max(i - 8, 0)], smooth[min(i + 8, len(smooth) - 1)] - smooth[i]
+    turn = math.degrees(math.acos(float(np.clip(np.dot(a, b) / max(np.hypot(*a) * np.hypot(*b), 1e-12), -1, 1))))
+    if turn < 90.0:
+        return None
+    first, second = pts[: i + 1], pts[i:][::-1].copy()
+    if contour_length(second) > contour_length(first):
+        first, second = second, first
+    # Each arm must be a filament on its own, bending no more than its
+    # persistence length allows: beyond the corner's rounding (10 px), the
+    # arm's chords over successive thirds turn by at most the junction
+    # bound for that arclength (an end curling onto its body keeps turning
+    # and is one filament, not two).
+    from .paths import junction_bend_bound
+
+    for arm in (first, second):
+        a_s = arclength(arm[::-1])
+        body = arm[::-1][a_s >= 10.0]
+        if len(body) < 6:
+            return None
+        b_s = arclength(body)
+        marks = [body[int(np.searchsorted(b_s, f * b_s[-1]))] for f in (0.0, 1 / 3, 2 / 3)] + [body[-1]]
+        chords = [marks[j + 1] - marks[j] for j in range(3)]
+        turning = sum(math.acos(float(np.clip(np.dot(u, v) / max(np.hypot(*u) * np.hypot(*v), 1e-12), -1, 1)))
+                      for u, v in zip(chords[:-1], chords[1:]))
+        if turning > junction_bend_bound(params, b_s[-1]):
+            return None
+    return first, second, np.asarray(pts[i], dtype=float).tolist()
 
 
 def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, other_strands: list,

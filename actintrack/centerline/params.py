@@ -171,6 +171,18 @@ class CenterlineParams:
         a shallow crossing, both filaments passing along it (see
         :func:`actintrack.centerline.paths.merge_crossing_overlaps`); 0
         turns the merge off.
+    contact_stem_px : float
+        Longest stem (px) of a "Y" skeleton that may be the merged ends of
+        two filaments meeting in a sharp "<" (see
+        :func:`actintrack.centerline.paths._ends_meeting`); 0 turns it off.
+    min_stem_light_ratio : float
+        Light on the outer half of such a stem over the light on the arms
+        (smoothed image) below which it is not two filaments' ends but one
+        filament passing on (see ``detect._stem_light_ratio``). One line
+        gives 1, two lines within the blur 2; measured on the rendered "<"
+        of ``bench_topology.py`` 1.54-1.80 (the lines still diverge by up
+        to 2 px at the stem's inner end), on its 30 deg crossings whose
+        partner ends in the band 1.16-1.23; 1.4 lies between.
     """
 
     spur_length_px: float = 8.0
@@ -219,6 +231,8 @@ class CenterlineParams:
     junction_bend_sigmas: float = 2.5
     trace_contact_feet: bool = True
     crossing_overlap_px: float = 30.0
+    contact_stem_px: float = 25.0
+    min_stem_light_ratio: float = 1.4
 
     def __post_init__(self):
         if self.smoothing not in ("sure", "gcv", "none"):

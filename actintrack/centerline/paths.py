@@ -397,6 +397,9 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
         return PathChoice(edges[0].points, "ok", info)
 
     partner, margins = _pair_all(graph, params)
+    meeting = _ends_meeting(graph, params, margins, prior)
+    if meeting is not None:
+        return meeting
     strands = _strands(graph, partner)
     lengths = [_strand_length(graph, s) for s in strands]
     info["junction_margins_deg"] = [round(math.degrees(m), 1) if math.isfinite(m) else None
@@ -440,6 +443,83 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
         if partners:
             choice.info["partners"] = partners
     return choice
+
+
+def _ends_meeting(graph: SkeletonGraph, params: CenterlineParams, margins: dict,
+                  prior: Prior | None) -> PathChoice | None:
+    """Two filaments whose ends meet in a sharp "<": each its own filament, both ending at the vertex.
+
+    Where two filaments' ends meet at an angle of a few tens of degrees,
+    the mask merges them over the last ``w / sin(angle / 2)`` px (``w`` its
+    half width) into one stem, and the skeleton is a "Y": a junction with
+    the two arms and a short stem to a tip (the vertex). Each arm continues
+    straight into the stem (both pairings within the bend bound), the two
+    arms cannot be one filament (the deflection between them is beyond the
+    bound: a "<" is not a smooth path), and neither arm pairs with the stem
+    better than the other by ``min_pairing_margin_deg`` (where one does,
+    that one passes on and the other is a T's foot,
+    :func:`_crossing_partners`). The object is then two filaments, each an
+    arm and the stem, ending at the stem's tip; the stem's light is both
+    (its profiles pull each between them, where they are within a pixel of
+    each other anyway). The stem is at most ``contact_stem_px`` long.
+
+    The longer arm (with a prior: the one nearer the prior) is the object's
+    filament, the other its partner; both are judged by the same rules as
+    any filament. Returns None where the object is not such a "Y".
+    """
+    if params.contact_stem_px <= 0 or len(graph.edges) != 3:
+        return None
+    junctions = [i for i, k in enumerate(graph.kinds) if k == "junction"]
+    if len(junctions) != 1:
+        return None
+    node = junctions[0]
+    ends = _edge_ends_at(graph, node)
+    if len(ends) != 3 or any(graph.edges[k].a == graph.edges[k].b for k, _ in ends):
+        return None
+    far = [graph.edges[k].b if end == 0 else graph.edges[k].a for k, end in ends]
+    if any(graph.kinds[n] != "tip" for n in far):
+        return None
+    stem_i = int(np.argmin([graph.edges[k].length for k, _ in ends]))
+    if graph.edges[ends[stem_i][0]].length > params.contact_stem_px:
+        return None
+    arm_i = [i for i in range(3) if i != stem_i]
+    dirs = [_outward(graph, k, end) for k, end in ends]
+    bound = junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0)))
+
+    def deflection(i, j):
+        return math.acos(float(np.clip(-np.dot(dirs[i], dirs[j]), -1.0, 1.0)))
+
+    into_stem = [deflection(i, stem_i) for i in arm_i]
+    if max(into_stem) > bound or deflection(*arm_i) <= bound:
+        return None
+    margin = abs(into_stem[0] - into_stem[1])
+    if margin >= math.radians(params.min_pairing_margin_deg):
+        return None
+    stem_k, stem_end = ends[stem_i]
+    stem_pts = graph.edges[stem_k].points if stem_end == 0 else graph.edges[stem_k].points[::-1]
+    arms = []
+    for i in arm_i:
+        k, end = ends[i]
+        pts = graph.edges[k].points if end == 1 else graph.edges[k].points[::-1]  # tip -> junction
+        arms.append((np.vstack([pts, stem_pts[1:]]), k))
+    if prior is not None:
+        prior_pts = np.asarray(prior.points_rc, dtype=float)
+        arms.sort(key=lambda a: _mean_distance(a[0], prior_pts))
+    else:
+        arms.sort(key=lambda a: -graph.edges[a[1]].length)
+    (main_pts, main_k), (other_pts, other_k) = arms
+    # The stem holds both filaments' light: its profiles would put each
+    # between the two (a bend of the straight arm near its end), so none of
+    # its points gets weight (as at a crossing); the smoothing continues
+    # the arm, and the end fit finds the vertex along its tangent.
+    merged = [np.asarray(graph.nodes[node], dtype=float).tolist()] + [p.tolist() for p in stem_pts[::2]]
+    info = {"n_junctions": 1, "n_edges": 3, "ends_meeting": True, "stem_rc": stem_pts,
+            "arms_rc": [graph.edges[main_k].points, graph.edges[other_k].points],
+            "junction_margins_deg": [round(math.degrees(margins.get(node, math.inf)), 1)],
+            "crossing_nodes": merged, "other_strands_rc": [graph.edges[other_k].points],
+            "partners": [{"points": other_pts, "crossing_nodes": merged,
+                          "other_strands_rc": [graph.edges[main_k].points]}]}
+    return PathChoice(main_pts, "ok", info)
 
 
 def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margins: dict,
