@@ -121,6 +121,55 @@ def test_a_shallow_crossing_s_overlap_is_one_node_of_two_filaments(tmp_path):
     assert r["right"] >= 0.6 and r["n_silent"] == 0, r
 
 
+def test_trails_are_compared_with_the_prior_by_their_smoothed_length(tmp_path):
+    # X 30 deg, 20 frames, seed 3: a pixel chain is up to 8 % longer than
+    # the line it digitises, so the right trail through the crossing (a
+    # diagonal rod) read 8-12 % long against its prior and lost to a wrong
+    # one, or its frame was refused: 55 % of filament-frames right. Compared
+    # by the smoothed chain's length: 72 %, no silent error.
+    r = _run("X 30deg", 20, 3, tmp_path)
+    assert r["right"] >= 0.65 and r["n_silent"] == 0, r
+
+
+def test_a_sharp_v_is_two_filaments_each_ending_at_the_vertex(tmp_path):
+    # Two 6 um filaments whose ends meet at 20-40 deg (8 frames, seed 0):
+    # refused in every frame before (neither arm traced). Frames 0-3 are a
+    # "Y" skeleton (the merged ends a stem), frames 4-7 one path round a
+    # corner (the stem pruned); both are two filaments now, each ending at
+    # the vertex: ok and right in at least 90 % of the filament-frames,
+    # lengths right to 2 % in median, each under one track id.
+    r = _run("< contact", 8, 0, tmp_path)
+    assert r["right"] >= 0.9 and r["n_silent"] == 0 and r["dL_med"] < 0.02 and r["one_id"] >= 0.9, r
+
+
+def test_the_stem_of_a_v_gives_no_weight(tmp_path):
+    # "<", 12 frames, seed 1, frames 2 and 4: the stem's profiles hold both
+    # filaments' light and pulled each straight arm's end towards the
+    # other: ok with E 0.6-1.4 instead of 0 (silent). Unweighted, the arm
+    # is continued by the smoothing.
+    r = _run("< contact", 12, 1, tmp_path)
+    assert r["n_silent"] == 0 and r["right"] >= 0.75, r
+
+
+def test_a_stem_of_one_filament_is_no_v(tmp_path):
+    # X 30 deg, 12 frames, seed 1, frames 4 and 6: the partner's end lies in
+    # the band along the other filament, whose short end beyond the junction
+    # looks like a "<"'s stem; taken for one, the partner came out 6-10 %
+    # long. Its outer half carries one line's light (1.16-1.23 of the arms',
+    # a "<"'s 1.54-1.80), so it is no "<".
+    r = _run("X 30deg", 12, 1, tmp_path)
+    assert r["n_silent"] == 0, r
+
+
+def test_an_end_curling_onto_its_body_is_not_split_into_two(tmp_path):
+    # End curl, 8 frames, seed 0, frames 0-1: the curl's sharp turn read as
+    # a corner, and split there the filament came out as two, the longer
+    # ok 25-31 % short. An arm of a "<" bends no more than its persistence
+    # length allows (the lp bound over its length); a curl keeps turning.
+    r = _run("end curl", 8, 0, tmp_path)
+    assert r["n_bad_length"] == 0, r
+
+
 def test_feet_are_left_alone_when_switched_off(tmp_path):
     # the switch restores the old behaviour: the foot is not traced
     r = _run("T contact", 6, 0, tmp_path, trace_contact_feet=False)

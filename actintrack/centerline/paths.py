@@ -516,7 +516,7 @@ def _ends_meeting(graph: SkeletonGraph, params: CenterlineParams, margins: dict,
     info = {"n_junctions": 1, "n_edges": 3, "ends_meeting": True, "stem_rc": stem_pts,
             "arms_rc": [graph.edges[main_k].points, graph.edges[other_k].points],
             "junction_margins_deg": [round(math.degrees(margins.get(node, math.inf)), 1)],
-            "crossing_nodes": merged, "other_strands_rc": [graph.edges[other_k].points],
+            "crossing_nodes": merged, "other_strands_rc": [other_pts],
             "partners": [{"points": other_pts, "crossing_nodes": merged,
                           "other_strands_rc": [graph.edges[main_k].points]}]}
     return PathChoice(main_pts, "ok", info)
