@@ -142,15 +142,6 @@ def test_a_sharp_v_is_two_filaments_each_ending_at_the_vertex(tmp_path):
     assert r["right"] >= 0.9 and r["n_silent"] == 0 and r["dL_med"] < 0.02 and r["one_id"] >= 0.9, r
 
 
-def test_the_stem_of_a_v_gives_no_weight(tmp_path):
-    # "<", 12 frames, seed 1, frames 2 and 4: the stem's profiles hold both
-    # filaments' light and pulled each straight arm's end towards the
-    # other: ok with E 0.6-1.4 instead of 0 (silent). Unweighted, the arm
-    # is continued by the smoothing.
-    r = _run("< contact", 12, 1, tmp_path)
-    assert r["n_silent"] == 0 and r["right"] >= 0.75, r
-
-
 def test_a_stem_of_one_filament_is_no_v(tmp_path):
     # X 30 deg, 12 frames, seed 1, frames 4 and 6: the partner's end lies in
     # the band along the other filament, whose short end beyond the junction

@@ -460,8 +460,10 @@ def _ends_meeting(graph: SkeletonGraph, params: CenterlineParams, margins: dict,
     that one passes on and the other is a T's foot,
     :func:`_crossing_partners`). The object is then two filaments, each an
     arm and the stem, ending at the stem's tip; the stem's light is both
-    (its profiles pull each between them, where they are within a pixel of
-    each other anyway). The stem is at most ``contact_stem_px`` long.
+    (its profiles put each between them, where they are within a pixel or
+    two of each other). The stem is at most ``contact_stem_px`` long, and
+    :func:`actintrack.centerline.detect.trace_object` checks that it carries
+    both ends' light.
 
     The longer arm (with a prior: the one nearer the prior) is the object's
     filament, the other its partner; both are judged by the same rules as
@@ -508,11 +510,7 @@ def _ends_meeting(graph: SkeletonGraph, params: CenterlineParams, margins: dict,
     else:
         arms.sort(key=lambda a: -graph.edges[a[1]].length)
     (main_pts, main_k), (other_pts, other_k) = arms
-    # The stem holds both filaments' light: its profiles would put each
-    # between the two (a bend of the straight arm near its end), so none of
-    # its points gets weight (as at a crossing); the smoothing continues
-    # the arm, and the end fit finds the vertex along its tangent.
-    merged = [np.asarray(graph.nodes[node], dtype=float).tolist()] + [p.tolist() for p in stem_pts[::2]]
+    merged = [np.asarray(graph.nodes[node], dtype=float).tolist()]
     info = {"n_junctions": 1, "n_edges": 3, "ends_meeting": True, "stem_rc": stem_pts,
             "arms_rc": [graph.edges[main_k].points, graph.edges[other_k].points],
             "junction_margins_deg": [round(math.degrees(margins.get(node, math.inf)), 1)],
