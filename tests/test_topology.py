@@ -112,9 +112,9 @@ MET = ["X 60deg", "X 90deg"]
 
 
 @pytest.mark.parametrize("name", NOT_YET + [n for n in TWO_FILAMENTS if n not in MET])
-@pytest.mark.xfail(strict=True, reason="issue 13 part 2: strands the mask merges, the 30 deg crossing's "
-                                       "shared overlap edge and the '<' are not resolved yet; the T is "
-                                       "at 83-100 % here (its first frame has no prior)")
+@pytest.mark.xfail(strict=True, reason="issue 13 part 2: strands the mask merges are not resolved yet; "
+                                       "here X 30 deg is right in 92 %, the T in 100 %, but each keeps "
+                                       "one track id in 83 % (5 of 6 frames), and the '<' is at 67 %")
 def test_unresolved_classes_against_the_targets(results, name):
     r = results[name]
     assert r["right"] >= 0.9
