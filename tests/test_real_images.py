@@ -57,6 +57,16 @@ def test_every_file_processes_and_rows_not_ok_have_no_shape(results, real_data):
         assert set(result.centerlines["frame"]) <= set(good["frame"]), stem
 
 
+def test_no_frame_fails(results):
+    # A frame whose image stage raised is recorded as failed (status
+    # "error") and loses every filament in it. mt_wavy_noisy frame 1 did
+    # (KeyError: a crossing partner of a trail then found too small was
+    # traced without its graph's pruned branches); nothing may fail.
+    for stem, result in results.items():
+        assert not result.meta.get("failed_frames"), (stem, result.meta.get("failed_frames"))
+        assert "error" not in set(result.frames["status"]), stem
+
+
 def test_tirf_actin_finds_dozens_of_filaments_of_plausible_length(results):
     # README: about 60 filaments, a few um to about 15 um long, some crossing
     # (a crossing pair is one object) and some cut by the border. Dozens must

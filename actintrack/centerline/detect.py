@@ -192,6 +192,9 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
             choice.info["stem_light_ratio"] = round(ratio, 2)
     other_strands = choice.info.pop("other_strands_rc", [])
     diag.update(choice.info)
+    for partner in diag.get("partners", ()):
+        # before any early return: the partners are traced whatever this trail's status
+        partner["pruned"] = graph.pruned
     if choice.points is not None:
         skeleton_length = contour_length(choice.points) if len(choice.points) > 1 else 0.0
     longest = skeleton_length
@@ -199,8 +202,6 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         return None, "too_small", float(skeleton_length), diag
     if choice.points is None:
         return None, choice.status, float(skeleton_length), diag
-    for partner in diag.get("partners", ()):
-        partner["pruned"] = graph.pruned
     result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
                         skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
                         threshold, blur_sigma_px)
