@@ -67,6 +67,16 @@ def test_no_frame_fails(results):
         assert "error" not in set(result.frames["status"]), stem
 
 
+def test_the_wavy_movie_holds_one_filament(results):
+    # README: one wavy microtubule on a noisy background (the other tracks
+    # are specks at the border). In frame 32 (an "R": its end touching its
+    # own body, the trace refused) that end was traced as a T's foot on
+    # it and reported ok, running on into the background: a filament
+    # invented. A foot ends on a filament traced as one.
+    frames = get(results, "mt_wavy_noisy_knotresolver").frames
+    assert (frames.loc[frames["status"] == "ok", "filament"] == 0).all()
+
+
 def test_tirf_actin_finds_dozens_of_filaments_of_plausible_length(results):
     # README: about 60 filaments, a few um to about 15 um long, some crossing
     # (a crossing pair is one object) and some cut by the border. Dozens must

@@ -803,11 +803,14 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
             if "contact_rc" in spec and p_points is not None:
                 p_diag["contact_end"] = True
-                line = own[0][0] if own[0][0] is not None else own[0][3].get("best_guess_rc")
-                if line is None:
+                if own[0][0] is None:
+                    # A foot ends on a filament traced as one; where that
+                    # trace was refused (its end in a thick band, a loop),
+                    # the "foot" may be its own end touching its body (an
+                    # "R", mt_wavy_noisy frame 32): not a filament of its own.
                     p_diag["best_guess_rc"], p_points, p_status = p_points, None, "ambiguous"
                 else:
-                    p_points = end_on_line(p_points, spec["contact_rc"], np.asarray(line, dtype=float),
+                    p_points = end_on_line(p_points, spec["contact_rc"], own[0][0],
                                            p_diag.get("psf_sigma_px", params.psf_sigma_px or 1.5), p_diag)
             own.append((p_points, p_status, p_len, p_diag, p_index, p_prior))
         for c_index in (match[2] if match else ()):
