@@ -121,7 +121,11 @@ def test_looping_and_wavy_microtubules_keep_their_length(results):
     # running into a debris blob, the trail 7 % short) and 21-28 (a "9" whose best trail is
     # 18-23 % short) are refused; they were `ok` with those wrong lengths before, which the
     # 90 % quantile below let through. Seen in the overlays; 38 % of frames are `ok` now.
-    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.35), ("mt_wavy_noisy_knotresolver", 0.5)):
+    # Where a junction merges a loop's crossing with a tight bend that the previous
+    # frame's centreline had at the same place (the "e" of the wavy movie, frames 9-10
+    # and 31; the dynein "9", frames 22-23), the prior predicts the bend and the trail
+    # through it is traced: wavy 56 -> 64 %, dynein 36 -> 40 % (looked at frame by frame).
+    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.4), ("mt_wavy_noisy_knotresolver", 0.6)):
         result = get(results, stem)
         main = result.frames[result.frames["filament"] == 0]
         ok = main[main["status"] == "ok"]

@@ -55,6 +55,16 @@ def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
     return _end_direction(pts, near=near, far=near + _CHORD_PX)
 
 
+def _outward_point(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
+    """Where :func:`_outward` measures edge ``k``'s direction: the middle of its chord (px)."""
+    e = graph.edges[k]
+    pts = e.points if end == 0 else e.points[::-1]
+    node = e.a if end == 0 else e.b
+    s = arclength(pts)
+    at = min(_NEAR_PX + graph.radius.get(node, 0.0) + 0.5 * _CHORD_PX, s[-1])
+    return np.array([np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])])
+
+
 def junction_span_px(radius_px: float) -> float:
     """Arclength (px) between the two tangents a passage through a junction compares.
 
@@ -66,7 +76,7 @@ def junction_span_px(radius_px: float) -> float:
     return 2.0 * (_NEAR_PX + radius_px + 0.5 * _CHORD_PX)
 
 
-def junction_bend_bound(params: CenterlineParams, span_px: float) -> float:
+def junction_bend_bound(params: CenterlineParams, span_px: float, predicted: bool = False) -> float:
     """Largest deflection (rad) one filament can show between the tangents of a junction passage.
 
     Without a persistence length (``params.lp_px`` None) this is
@@ -86,16 +96,18 @@ def junction_bend_bound(params: CenterlineParams, span_px: float) -> float:
 
     Flow- and motor-driven bends (a U turn's fold, a dynein-driven loop) are
     far tighter than thermal ones (radii down to 0.2 um: several radians over
-    the span). They are not random: they persist from frame to frame, so the
-    previous frame's centreline could predict them at a junction; that is
-    not built (a bend that travels along the filament between frames, as in
-    mt_dynein_loops, is not where the prior had it). Such a bend merged with
-    a crossing into one junction is refused, not guessed.
+    the span), but not random: they persist from frame to frame. Where the
+    previous frame's centreline predicts a passage's bend
+    (:class:`_PriorBends`), the passage is compared with that prediction
+    instead (``predicted``): the two frames' thermal deflections are
+    independent (frames lie much further apart than a 2 um segment's
+    relaxation time), so the thermal variance doubles.
     """
     if params.lp_px is None or not params.lp_px > 0:
         return math.radians(params.max_deflection_deg)
     tangent_error = math.sqrt(2.0) * 0.5 * math.sqrt(2.0) / _CHORD_PX
-    return params.junction_bend_sigmas * math.sqrt(span_px / params.lp_px + tangent_error**2)
+    thermal = (2.0 if predicted else 1.0) * span_px / params.lp_px
+    return params.junction_bend_sigmas * math.sqrt(thermal + tangent_error**2)
 
 
 def _best_pairings(dirs: list, max_deflection: float) -> list:
@@ -599,23 +611,78 @@ def _passage_deflections(graph: SkeletonGraph, strand: _Strand) -> list:
     return out
 
 
-def _passes_bend_bound(graph: SkeletonGraph, cand: _Strand, params: CenterlineParams) -> bool:
-    """Whether every junction passage of a candidate deflects within :func:`junction_bend_bound`."""
-    return all(theta <= junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0)))
-               for node, theta in _passage_deflections(graph, cand))
+def _signed_angle(u: np.ndarray, v: np.ndarray) -> float:
+    """Signed angle (rad) turning direction ``u`` into ``v``."""
+    return math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u[0] * v[0] + u[1] * v[1]))
 
 
-def _against_pairing(graph: SkeletonGraph, strand: _Strand, partner: dict, margins: dict,
-                     min_margin: float) -> bool:
-    """Whether a strand passes a confidently paired junction other than as paired."""
-    for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
-        if margins.get(node, math.inf) < min_margin:
+class _PriorBends:
+    """The previous frame's centreline as the prediction of a filament's bends at junctions.
+
+    For a passage through a junction, the prior's points nearest to the two
+    places where the passage's directions are measured (within
+    ``reach_px``, each running along the trail's heading there, and no
+    further apart along the prior than ``max_span_px``: the same pass, not
+    the other strand of a loop) give the prior's own deflection over that
+    stretch, signed along the trail's direction of travel.
+    """
+
+    def __init__(self, prior: Prior, reach_px: float):
+        self.points = np.asarray(prior.points_rc, dtype=float)
+        self.s = arclength(self.points)
+        t = np.gradient(self.points, axis=0)
+        self.tangents = t / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12)[:, None]
+        self.reach = reach_px
+
+    def _nearest(self, point: np.ndarray, heading: np.ndarray):
+        d = np.hypot(self.points[:, 0] - point[0], self.points[:, 1] - point[1])
+        d = np.where(np.abs(self.tangents @ heading) >= math.cos(math.radians(45.0)), d, np.inf)
+        i = int(np.argmin(d))
+        return i if d[i] <= self.reach else None
+
+    def deflection(self, p_in, p_out, heading_in, heading_out, max_span_px: float) -> float | None:
+        """The prior's signed deflection over a passage, or None where it does not run there."""
+        i = self._nearest(p_in, heading_in)
+        j = self._nearest(p_out, heading_out)
+        if i is None or j is None or i == j or abs(self.s[j] - self.s[i]) > max_span_px:
+            return None
+        sign = 1.0 if j > i else -1.0  # travel along the prior from i to j
+        if sign * float(self.tangents[i] @ heading_in) < 0 or sign * float(self.tangents[j] @ heading_out) < 0:
+            return None  # the prior runs the other way here: not this passage
+        return _signed_angle(sign * self.tangents[i], sign * self.tangents[j])
+
+
+def _candidate_passes(graph: SkeletonGraph, cand: _Strand, params: CenterlineParams, partner: dict,
+                      margins: dict, bends: "_PriorBends | None") -> bool:
+    """Whether a candidate trail passes every junction as one filament can.
+
+    A passage is fine when it deflects within :func:`junction_bend_bound` and
+    does not break a confident pairing there (arrive on, or leave by, a
+    branch the junction's pairing gave to another with the pairing margin),
+    or when the prior predicts it: the prior had the same bend at that place
+    (:class:`_PriorBends`), within the two-frame bound. The prior then
+    overrides the pairing, which knows only tangent continuity (a loop's
+    crossing merged by the junction with a tight bend of the filament:
+    mt_wavy_noisy frames 9-10 and 31, mt_dynein_loops frames 22-23).
+    """
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    for (k1, r1), (k2, r2), node in zip(cand.steps[:-1], cand.steps[1:], cand.nodes[1:-1]):
+        end_in, end_out = (0 if r1 else 1), (1 if r2 else 0)
+        heading_in, heading_out = -_outward(graph, k1, end_in), _outward(graph, k2, end_out)
+        theta = _signed_angle(heading_in, heading_out)
+        span = junction_span_px(graph.radius.get(node, 0.0))
+        confident = margins.get(node, math.inf) >= min_margin
+        if abs(theta) <= junction_bend_bound(params, span) and not (
+                confident and partner.get((k1, end_in)) != (k2, end_out)):
             continue
-        arriving = (k1, 0) if r1 else (k1, 1)
-        leaving = (k2, 1) if r2 else (k2, 0)
-        if partner.get(arriving) != leaving:
-            return True
-    return False
+        if bends is None:
+            return False
+        predicted = bends.deflection(_outward_point(graph, k1, end_in), _outward_point(graph, k2, end_out),
+                                     heading_in, heading_out, 2.0 * span + 10.0)
+        if predicted is None or abs(math.remainder(theta - predicted, 2.0 * math.pi)) > junction_bend_bound(
+                params, span, predicted=True):
+            return False
+    return True
 
 
 def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: CenterlineParams, prior: Prior,
@@ -636,14 +703,14 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     junctions over pi (weight 0.1); the margin between the best and the
     second-best score is recorded (``prior_cost_margin``).
     """
+    bends = _PriorBends(prior, reach_px=2.0 * params.prior_match_radius_px)
     candidates, seen, n_cornered = [], set(), 0
     for cand in _trails(graph, params.max_trails) + [s for s in strands if not s.closed]:
         key = _trail_key(cand)
         if key in seen:
             continue
         seen.add(key)
-        if not _passes_bend_bound(graph, cand, params) or _against_pairing(
-                graph, cand, partner, margins, math.radians(params.min_pairing_margin_deg)):
+        if not _candidate_passes(graph, cand, params, partner, margins, bends):
             n_cornered += 1
             continue
         candidates.append((cand, sum(theta for _, theta in _passage_deflections(graph, cand))))
