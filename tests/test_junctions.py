@@ -53,6 +53,9 @@ def test_bend_bound_is_the_thermal_range_of_a_worm_like_chain():
     # the direction error alone is left, 2.5 sqrt(16 / 48544 + 0.01) = 14.6 deg
     stiff = CenterlineParams(lp_px=5000.0 / 0.103)
     assert math.degrees(junction_bend_bound(stiff, span)) == pytest.approx(14.6, abs=0.1)
+    # a bend the previous frame predicts: two independent thermal deflections
+    assert junction_bend_bound(actin, span, predicted=True) == pytest.approx(
+        2.5 * math.sqrt(2 * span / lp_px + 0.01), rel=1e-12)
     # without a persistence length the geometric limit stays
     assert junction_bend_bound(CenterlineParams(), span) == pytest.approx(math.radians(50.0))
 
