@@ -145,6 +145,16 @@ def test_a_sharp_v_is_two_filaments_each_ending_at_the_vertex(tmp_path):
     assert r["right"] >= 0.9 and r["n_silent"] == 0 and r["dL_med"] < 0.02 and r["one_id"] >= 0.9, r
 
 
+def test_a_wide_v_refused_for_its_unexplained_stem_is_split_too(tmp_path):
+    # "<", 16 frames, seed 0, frames 10-15 (openings 33-40 deg): the trace
+    # rounds the corner gently enough to pass the bend checks and was
+    # refused as self_contact for the stem's ridge it leaves unexplained
+    # (19-23 px): 69 % of filament-frames. The light beyond its turn is the
+    # merged ends (as in a sharper "<"), so it is split there as well: 100 %.
+    r = _run("< contact", 16, 0, tmp_path)
+    assert r["right"] >= 0.9 and r["n_silent"] == 0, r
+
+
 def test_a_stem_of_one_filament_is_no_v(tmp_path):
     # X 30 deg, 12 frames, seed 1, frames 4 and 6: the partner's end lies in
     # the band along the other filament, whose short end beyond the junction

@@ -205,7 +205,9 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
                         skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
                         threshold, blur_sigma_px)
-    if result[1] == "ambiguous" and diag.get("corner") and len(graph.edges) == 1 and params.contact_stem_px > 0:
+    if len(graph.edges) == 1 and params.contact_stem_px > 0 and (
+            (result[1] == "ambiguous" and diag.get("corner"))
+            or (result[1] == "self_contact" and _merged_ends_beyond(signal, diag, noise_sigma, params))):
         split = _split_at_corner(choice.points, params)
         if split is not None:
             # two filaments whose ends meet in a "<" (their merged ends
@@ -218,6 +220,24 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
             return trace_path(signal, first, [vertex], graph.pruned, [second], contour_length(first), diag,
                               noise_sigma, params, offset_rc, mask_crop, smoothed_crop, threshold, blur_sigma_px)
     return result
+
+
+def _merged_ends_beyond(signal: np.ndarray, diag: dict, noise_sigma: float, params: CenterlineParams) -> bool:
+    """Whether a refused trace has a "<"'s merged ends beyond its turn.
+
+    A wider "<" (40 deg) rounds its corner gently enough for the trace to
+    pass the bend checks, and is refused for the ridge beyond the turn
+    that it leaves unexplained (``self_contact``). The same light test as
+    :func:`light_beyond_bends` on its best guess tells the merged ends of
+    two filaments (about one line's amplitude beyond the turn) from one
+    filament's fold or hook (at most 4 %).
+    """
+    pts = diag.get("best_guess_rc")
+    amplitude = diag.get("amplitude", float("nan"))
+    if pts is None or not (math.isfinite(amplitude) and amplitude > 0) or params.max_light_beyond_bend <= 0:
+        return False
+    beyond = light_beyond_bends(signal, pts, diag.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    return bool(math.isfinite(beyond) and beyond > max(params.max_light_beyond_bend * amplitude, 2.5 * noise_sigma))
 
 
 def _stem_light_ratio(stem: np.ndarray, arms: list, smoothed_crop: np.ndarray | None, offset_rc) -> float:
