@@ -105,16 +105,17 @@ def test_both_filaments_of_an_x_are_traced(results, name):
     assert r["ok"] >= 0.8 and r["one_id"] >= 0.6, r
 
 
-#: Crossing classes that meet the issue's targets here since a T foot (and an
-#: X partner whose end lies on the other, its overhang pruned) is traced as
-#: its own filament and the longest known filament of an object goes first.
-MET = ["X 60deg", "X 90deg"]
+#: Two-filament classes that meet the issue's targets here since a T foot (and
+#: an X partner whose end lies on the other, its overhang pruned) is traced as
+#: its own filament, the longest known filament of an object goes first, and
+#: the two arms of a "<" are two filaments ending at its vertex.
+MET = ["X 60deg", "X 90deg", "< contact"]
 
 
 @pytest.mark.parametrize("name", NOT_YET + [n for n in TWO_FILAMENTS if n not in MET])
 @pytest.mark.xfail(strict=True, reason="issue 13 part 2: strands the mask merges are not resolved yet; "
                                        "here X 30 deg is right in 92 %, the T in 100 %, but each keeps "
-                                       "one track id in 83 % (5 of 6 frames), and the '<' is at 67 %")
+                                       "one track id in 83 % (5 of 6 frames)")
 def test_unresolved_classes_against_the_targets(results, name):
     r = results[name]
     assert r["right"] >= 0.9
