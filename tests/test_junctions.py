@@ -169,7 +169,9 @@ def test_an_end_curling_onto_its_body_is_not_split_into_two(tmp_path):
     # End curl, 8 frames, seed 0, frames 0-1: the curl's sharp turn read as
     # a corner, and split there the filament came out as two, the longer
     # ok 25-31 % short. An arm of a "<" bends no more than its persistence
-    # length allows (the lp bound over its length); a curl keeps turning.
+    # length allows (the lp bound over its length), and is long enough to
+    # tell (its body at least a junction's span); a curl keeps turning.
+    # Each guard alone is seen to fail in test_split_at_corner_takes_straight_arms_only.
     r = _run("end curl", 8, 0, tmp_path)
     assert r["n_bad_length"] == 0, r
 
@@ -191,6 +193,34 @@ def test_an_alpha_loop_is_paired_within_actin_s_thermal_bend_range(tmp_path):
     # robust gain.
     r = _run("alpha loop", 8, 0, tmp_path)
     assert r["right"] == 1.0 and r["n_silent"] == 0, r
+
+
+def _v_path(arm_a: np.ndarray, arm_b: np.ndarray) -> np.ndarray:
+    """A pixel-spaced path from the tip of arm_a to its vertex (origin) and out along arm_b."""
+    return np.vstack([arm_a[::-1], arm_b[1:]])
+
+
+def test_split_at_corner_takes_straight_arms_only():
+    from actintrack.centerline.detect import _split_at_corner
+
+    params = CenterlineParams(lp_px=17.0 / 0.103)
+    t = np.arange(0.0, 50.0, 1.0)[:, None]
+    arm = lambda angle: t * np.array([math.cos(angle), math.sin(angle)])  # noqa: E731
+    # a "<" of 30 deg: two straight 50 px arms from the vertex -> split there
+    split = _split_at_corner(_v_path(arm(0.0), arm(math.radians(30.0))), params)
+    assert split is not None and np.allclose(split[2], [0.0, 0.0], atol=1.5)
+    # the same corner whose second arm curls (radius 6 px beyond 10 px of
+    # straight): a curl keeps turning, far beyond the thermal bound for its
+    # length -> no split (without the bound on its turning it would be)
+    s = np.arange(0.0, 10.0, 1.0)
+    curl_start = np.stack([s * math.cos(math.radians(30.0)), s * math.sin(math.radians(30.0))], axis=1)
+    phi = np.arange(1.0, 40.0, 1.0) / 6.0
+    centre = curl_start[-1] + 6.0 * np.array([-math.sin(math.radians(30.0)), math.cos(math.radians(30.0))])
+    start_angle = math.radians(30.0) - math.pi / 2
+    curl = centre + 6.0 * np.stack([np.cos(start_angle + phi), np.sin(start_angle + phi)], axis=1)
+    assert _split_at_corner(_v_path(arm(0.0), np.vstack([curl_start, curl])), params) is None
+    # an arm too short to tell straight from curling (body under 16 px) -> no split
+    assert _split_at_corner(_v_path(arm(0.0), arm(math.radians(30.0))[:22]), params) is None
 
 
 def test_params_round_trip_with_the_new_fields():

@@ -305,13 +305,16 @@ def _split_at_corner(path: np.ndarray, params: CenterlineParams):
     # persistence length allows: beyond the corner's rounding (10 px), the
     # arm's chords over successive thirds turn by at most the junction
     # bound for that arclength (an end curling onto its body keeps turning
-    # and is one filament, not two).
-    from .paths import junction_bend_bound
+    # and is one filament, not two). An arm whose body is shorter than a
+    # junction's span (16 px) is too short to tell straight from curling
+    # (without a persistence length the bound does not shrink with the
+    # length: a curl's 17 px end passed it), and is no arm of a "<".
+    from .paths import junction_bend_bound, junction_span_px
 
     for arm in (first, second):
         a_s = arclength(arm[::-1])
         body = arm[::-1][a_s >= 10.0]
-        if len(body) < 6:
+        if len(body) < 6 or contour_length(body) < junction_span_px(0.0):
             return None
         b_s = arclength(body)
         marks = [body[int(np.searchsorted(b_s, f * b_s[-1]))] for f in (0.0, 1 / 3, 2 / 3)] + [body[-1]]
