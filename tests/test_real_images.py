@@ -57,6 +57,26 @@ def test_every_file_processes_and_rows_not_ok_have_no_shape(results, real_data):
         assert set(result.centerlines["frame"]) <= set(good["frame"]), stem
 
 
+def test_no_frame_fails(results):
+    # A frame whose image stage raised is recorded as failed (status
+    # "error") and loses every filament in it. mt_wavy_noisy frame 1 did
+    # (KeyError: a crossing partner of a trail then found too small was
+    # traced without its graph's pruned branches); nothing may fail.
+    for stem, result in results.items():
+        assert not result.meta.get("failed_frames"), (stem, result.meta.get("failed_frames"))
+        assert "error" not in set(result.frames["status"]), stem
+
+
+def test_the_wavy_movie_holds_one_filament(results):
+    # README: one wavy microtubule on a noisy background (the other tracks
+    # are specks at the border). In frame 32 (an "R": its end touching its
+    # own body, the trace refused) that end was traced as a T's foot on
+    # it and reported ok, running on into the background: a filament
+    # invented. A foot ends on a filament traced as one.
+    frames = get(results, "mt_wavy_noisy_knotresolver").frames
+    assert (frames.loc[frames["status"] == "ok", "filament"] == 0).all()
+
+
 def test_tirf_actin_finds_dozens_of_filaments_of_plausible_length(results):
     # README: about 60 filaments, a few um to about 15 um long, some crossing
     # (a crossing pair is one object) and some cut by the border. Dozens must
@@ -101,7 +121,11 @@ def test_looping_and_wavy_microtubules_keep_their_length(results):
     # running into a debris blob, the trail 7 % short) and 21-28 (a "9" whose best trail is
     # 18-23 % short) are refused; they were `ok` with those wrong lengths before, which the
     # 90 % quantile below let through. Seen in the overlays; 38 % of frames are `ok` now.
-    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.35), ("mt_wavy_noisy_knotresolver", 0.5)):
+    # Where a junction merges a loop's crossing with a tight bend that the previous
+    # frame's centreline had at the same place (the "e" of the wavy movie, frames 9-10
+    # and 31; the dynein "9", frames 22-23), the prior predicts the bend and the trail
+    # through it is traced: wavy 56 -> 64 %, dynein 36 -> 40 % (looked at frame by frame).
+    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.4), ("mt_wavy_noisy_knotresolver", 0.6)):
         result = get(results, stem)
         main = result.frames[result.frames["filament"] == 0]
         ok = main[main["status"] == "ok"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -11,7 +12,7 @@ from ..segment import Segmentation, SegmentParams, as_float_image, segment_frame
 from ..shape import arclength, center_of_mass, contour_length, curvature
 from .graph import prune_graph, skeleton_graph
 from .params import CenterlineParams, Detection, Prior
-from .paths import resolve_path
+from .paths import merge_crossing_overlaps, resolve_path
 from .refine import (_remap, _running_median, _runs, _smooth_resample, _uniform, refine_centerline,
                      smooth_points)
 
@@ -41,11 +42,15 @@ def _match_priors(labels: np.ndarray, priors: list, radius: float, min_overlap: 
         for lab in np.flatnonzero(counts):
             overlap = counts[lab] / len(pts)
             if overlap >= min_overlap:
-                by_label.setdefault(int(lab), []).append((overlap, i))
+                by_label.setdefault(int(lab), []).append((overlap, prior.length_px, i))
     result = {}
     for lab, cands in by_label.items():
-        cands.sort(reverse=True)
-        result[lab] = (cands[0][1], cands[0][0], [i for _, i in cands[1:]])
+        # Of the known filaments lying on an object (overlap to 0.1), the
+        # longest first: the object's graph is resolved around it, and the
+        # others' crossings and contacts (a T's foot ends on it) are judged
+        # against its trace.
+        cands.sort(key=lambda c: (round(c[0], 1), c[1]), reverse=True)
+        result[lab] = (cands[0][2], cands[0][0], [i for _, _, i in cands[1:]])
     return result
 
 
@@ -172,10 +177,24 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         return None, "too_small", float(n_skel), diag
     graph = skeleton_graph(skeleton_crop, offset_rc)
     prune_graph(graph, params.spur_length_px, params.junction_merge_px, params.min_loop_px)
+    overlaps = merge_crossing_overlaps(graph, params)
+    if overlaps:
+        diag["crossing_overlaps"] = len(overlaps)
     skeleton_length = graph.total_length
     choice = resolve_path(graph, params, prior)
+    if choice.info.get("ends_meeting"):
+        ratio = _stem_light_ratio(choice.info.pop("stem_rc"), choice.info.pop("arms_rc"), smoothed_crop, offset_rc)
+        choice.info["stem_light_ratio"] = round(ratio, 2)
+        if not ratio >= params.min_stem_light_ratio:
+            # the stem is not both filaments' ends: one filament passes on
+            # into it (a shallow crossing whose partner ends in the band)
+            choice = resolve_path(graph, dataclasses.replace(params, contact_stem_px=0.0), prior)
+            choice.info["stem_light_ratio"] = round(ratio, 2)
     other_strands = choice.info.pop("other_strands_rc", [])
     diag.update(choice.info)
+    for partner in diag.get("partners", ()):
+        # before any early return: the partners are traced whatever this trail's status
+        partner["pruned"] = graph.pruned
     if choice.points is not None:
         skeleton_length = contour_length(choice.points) if len(choice.points) > 1 else 0.0
     longest = skeleton_length
@@ -183,11 +202,128 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         return None, "too_small", float(skeleton_length), diag
     if choice.points is None:
         return None, choice.status, float(skeleton_length), diag
-    for partner in diag.get("partners", ()):
-        partner["pruned"] = graph.pruned
-    return trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
-                      skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
-                      threshold, blur_sigma_px)
+    result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
+                        skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
+                        threshold, blur_sigma_px)
+    if len(graph.edges) == 1 and params.contact_stem_px > 0 and (
+            (result[1] == "ambiguous" and diag.get("corner"))
+            or (result[1] == "self_contact" and _merged_ends_beyond(signal, diag, noise_sigma, params))):
+        split = _split_at_corner(choice.points, params)
+        if split is not None:
+            # two filaments whose ends meet in a "<" (their merged ends
+            # pruned as a spur): each arm its own filament, ending at the
+            # vertex, judged by the same rules
+            first, second, vertex = split
+            diag = {"n_junctions": 0, "n_edges": 1, "ends_meeting": True, "corner_split": True,
+                    "partners": [{"points": second, "crossing_nodes": [vertex], "other_strands_rc": [first],
+                                  "pruned": graph.pruned}]}
+            return trace_path(signal, first, [vertex], graph.pruned, [second], contour_length(first), diag,
+                              noise_sigma, params, offset_rc, mask_crop, smoothed_crop, threshold, blur_sigma_px)
+    return result
+
+
+def _merged_ends_beyond(signal: np.ndarray, diag: dict, noise_sigma: float, params: CenterlineParams) -> bool:
+    """Whether a refused trace has a "<"'s merged ends beyond its turn.
+
+    A wider "<" (40 deg) rounds its corner gently enough for the trace to
+    pass the bend checks, and is refused for the ridge beyond the turn
+    that it leaves unexplained (``self_contact``). The same light test as
+    :func:`light_beyond_bends` on its best guess tells the merged ends of
+    two filaments (about one line's amplitude beyond the turn) from one
+    filament's fold or hook (at most 4 %).
+    """
+    pts = diag.get("best_guess_rc")
+    amplitude = diag.get("amplitude", float("nan"))
+    if pts is None or not (math.isfinite(amplitude) and amplitude > 0) or params.max_light_beyond_bend <= 0:
+        return False
+    beyond = light_beyond_bends(signal, pts, diag.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    return bool(math.isfinite(beyond) and beyond > max(params.max_light_beyond_bend * amplitude, 2.5 * noise_sigma))
+
+
+def _stem_light_ratio(stem: np.ndarray, arms: list, smoothed_crop: np.ndarray | None, offset_rc) -> float:
+    """Light on the outer half of a "Y"'s stem over the light on its arms (smoothed image).
+
+    Where two filaments' ends meet in a "<", the stem is both ends within
+    the blur, twice one line's light out to the vertex; where one filament
+    passes on into the stem and the other ends in the band, the stem's
+    outer half is one line. The outer half (from its middle to 3 px before
+    the tip, where the end's fall-off begins) is compared with the arms
+    beyond 10 px from the junction and their tips. NaN without an image.
+    """
+    if smoothed_crop is None:
+        return float("nan")
+    off = np.asarray(offset_rc, dtype=float)
+
+    def values(points, start, stop):
+        pts = np.asarray(points, dtype=float)
+        s = arclength(pts)
+        keep = (s >= start) & (s <= s[-1] - stop)
+        rc = np.rint(pts[keep] - off).astype(int)
+        rc[:, 0] = np.clip(rc[:, 0], 0, smoothed_crop.shape[0] - 1)
+        rc[:, 1] = np.clip(rc[:, 1], 0, smoothed_crop.shape[1] - 1)
+        return smoothed_crop[rc[:, 0], rc[:, 1]]
+
+    stem = np.asarray(stem, dtype=float)
+    outer = values(stem, 0.5 * contour_length(stem), 3.0)
+    arm_light = np.concatenate([values(a, 10.0, 10.0) for a in arms])
+    if not len(outer) or not len(arm_light) or not np.median(arm_light) > 0:
+        return float("nan")
+    return float(np.median(outer) / np.median(arm_light))
+
+
+def _split_at_corner(path: np.ndarray, params: CenterlineParams):
+    """The two arms of a skeleton path that turns a corner: (first, second, vertex) or None.
+
+    The corner is the point of largest curvature of the lightly smoothed
+    path; the arms run from each tip to it (the first is the longer), each
+    at least ``min_length_px`` long. A turn of less than 90 deg is no "<"
+    of two filaments (the arms of a "<" meet at 20-60 deg: the path turns
+    by 120-160 deg).
+    """
+    from .refine import _binomial_smooth
+
+    pts = np.asarray(path, dtype=float)
+    if len(pts) < 9:
+        return None
+    smooth = _binomial_smooth(pts, 4)
+    s = arclength(smooth)
+    _, kappa = curvature(smooth)
+    k_vertex = np.zeros(len(smooth))
+    k_vertex[1:-1] = 0.5 * (np.abs(kappa[:-1]) + np.abs(kappa[1:]))
+    inner = (s >= params.min_length_px) & (s <= s[-1] - params.min_length_px)
+    if not inner.any():
+        return None
+    i = int(np.argmax(np.where(inner, k_vertex, -1.0)))
+    a, b = smooth[i] - smooth[max(i - 8, 0)], smooth[min(i + 8, len(smooth) - 1)] - smooth[i]
+    turn = math.degrees(math.acos(float(np.clip(np.dot(a, b) / max(np.hypot(*a) * np.hypot(*b), 1e-12), -1, 1))))
+    if turn < 90.0:
+        return None
+    first, second = pts[: i + 1], pts[i:][::-1].copy()
+    if contour_length(second) > contour_length(first):
+        first, second = second, first
+    # Each arm must be a filament on its own, bending no more than its
+    # persistence length allows: beyond the corner's rounding (10 px), the
+    # arm's chords over successive thirds turn by at most the junction
+    # bound for that arclength (an end curling onto its body keeps turning
+    # and is one filament, not two). An arm whose body is shorter than a
+    # junction's span (16 px) is too short to tell straight from curling
+    # (without a persistence length the bound does not shrink with the
+    # length: a curl's 17 px end passed it), and is no arm of a "<".
+    from .paths import junction_bend_bound, junction_span_px
+
+    for arm in (first, second):
+        a_s = arclength(arm[::-1])
+        body = arm[::-1][a_s >= 10.0]
+        if len(body) < 6 or contour_length(body) < junction_span_px(0.0):
+            return None
+        b_s = arclength(body)
+        marks = [body[int(np.searchsorted(b_s, f * b_s[-1]))] for f in (0.0, 1 / 3, 2 / 3)] + [body[-1]]
+        chords = [marks[j + 1] - marks[j] for j in range(3)]
+        turning = sum(math.acos(float(np.clip(np.dot(u, v) / max(np.hypot(*u) * np.hypot(*v), 1e-12), -1, 1)))
+                      for u, v in zip(chords[:-1], chords[1:]))
+        if turning > junction_bend_bound(params, b_s[-1]):
+            return None
+    return first, second, np.asarray(pts[i], dtype=float).tolist()
 
 
 def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, other_strands: list,
@@ -688,6 +824,17 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 contour_length(spec["points"]), p_diag, segmentation.noise_sigma, params, (r0, c0),
                 mask_crop=mask, smoothed_crop=segmentation.smoothed[r0:r1, c0:c1],
                 threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
+            if "contact_rc" in spec and p_points is not None:
+                p_diag["contact_end"] = True
+                if own[0][0] is None:
+                    # A foot ends on a filament traced as one; where that
+                    # trace was refused (its end in a thick band, a loop),
+                    # the "foot" may be its own end touching its body (an
+                    # "R", mt_wavy_noisy frame 32): not a filament of its own.
+                    p_diag["best_guess_rc"], p_points, p_status = p_points, None, "ambiguous"
+                else:
+                    p_points = end_on_line(p_points, spec["contact_rc"], own[0][0],
+                                           p_diag.get("psf_sigma_px", params.psf_sigma_px or 1.5), p_diag)
             own.append((p_points, p_status, p_len, p_diag, p_index, p_prior))
         for c_index in (match[2] if match else ()):
             # another known filament in this object that no trace has taken
@@ -737,6 +884,51 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
                 touches_border=touches_k, prior_index=prior_index, diagnostics=diag))
     return detections
+
+
+def end_on_line(points: np.ndarray, contact_rc, line: np.ndarray, psf_sigma: float, diag: dict | None = None,
+                reach_px: float = 12.0) -> np.ndarray:
+    """End a foot's centreline where it meets the filament it touches (a T).
+
+    The foot's end fit (:func:`actintrack.centerline.refine.fit_end`) reads
+    the other filament's light as its own continuation and runs on across
+    it: a line of PSF ``sigma`` crossed at angle ``theta`` falls to half its
+    height ``1.18 sigma / sin(theta)`` beyond its centre, where the fitted
+    edge then lies. A foot ends on the other's centreline (the filaments
+    touch; their diameters, 7-25 nm, are far below a pixel): the end nearer
+    ``contact_rc`` is cut at its closest approach to ``line`` within its last
+    ``reach_px`` (px) of arclength. Where the fitted end lies further beyond
+    than that half-height distance plus 2 px (the end fit's scatter), the
+    foot goes on across the line (a crossing whose short overhang the
+    skeleton pruned as a spur) and is left as it is, as is a foot that stops
+    short of the line.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=float)
+    contact = np.asarray(contact_rc, dtype=float)
+    flip = np.hypot(*(pts[0] - contact)) < np.hypot(*(pts[-1] - contact))
+    seq = pts[::-1] if flip else pts
+    s = arclength(seq)
+    tail = np.flatnonzero(s >= s[-1] - reach_px)
+    dense = _uniform(np.asarray(line, dtype=float), 0.25, min_points=2)
+    d, nearest = cKDTree(dense).query(seq[tail])
+    i = int(np.argmin(d))
+    k = int(tail[i])
+    if k >= len(seq) - 1 or k < 2:
+        return pts
+    foot_t = seq[min(k + 1, len(seq) - 1)] - seq[k - 1]
+    j = int(nearest[i])
+    line_t = dense[min(j + 4, len(dense) - 1)] - dense[max(j - 4, 0)]
+    sin_theta = abs(float(foot_t[0] * line_t[1] - foot_t[1] * line_t[0])) / max(
+        math.hypot(*foot_t) * math.hypot(*line_t), 1e-12)
+    overshoot = float(s[-1] - s[k])
+    if diag is not None:
+        diag["contact_overshoot_px"] = round(overshoot, 1)
+    if overshoot > 1.18 * psf_sigma / max(sin_theta, 0.3) + 2.0:
+        return pts
+    cut = seq[: k + 1]
+    return (cut[::-1] if flip else cut).copy()
 
 
 def _mean_distance_px(a: np.ndarray, b: np.ndarray) -> float:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..shape import arclength
+from ..shape import arclength, contour_length
 from .graph import SkeletonGraph
 from .params import CenterlineParams, Prior
 
@@ -40,17 +40,74 @@ def _edge_ends_at(graph: SkeletonGraph, node: int) -> list:
     return ends
 
 
-def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
-    """Direction in which edge ``k`` leaves its node at ``end``.
+#: The branch directions at a junction are chords from ``_NEAR_PX`` beyond
+#: the node (plus a merged node's radius; the skeleton next to a junction is
+#: bent by the other branch) over ``_CHORD_PX`` (px).
+_NEAR_PX, _CHORD_PX = 3.0, 10.0
 
-    Measured from 3 px beyond the node (plus the radius of a merged node) to
-    10 px further: the skeleton near a junction is bent by the other branch.
-    """
+
+def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
+    """Direction in which edge ``k`` leaves its node at ``end`` (see ``_NEAR_PX``)."""
     e = graph.edges[k]
     pts = e.points if end == 0 else e.points[::-1]
     node = e.a if end == 0 else e.b
-    near = 3.0 + graph.radius.get(node, 0.0)
-    return _end_direction(pts, near=near, far=near + 10.0)
+    near = _NEAR_PX + graph.radius.get(node, 0.0)
+    return _end_direction(pts, near=near, far=near + _CHORD_PX)
+
+
+def _outward_point(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
+    """Where :func:`_outward` measures edge ``k``'s direction: the middle of its chord (px)."""
+    e = graph.edges[k]
+    pts = e.points if end == 0 else e.points[::-1]
+    node = e.a if end == 0 else e.b
+    s = arclength(pts)
+    at = min(_NEAR_PX + graph.radius.get(node, 0.0) + 0.5 * _CHORD_PX, s[-1])
+    return np.array([np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])])
+
+
+def junction_span_px(radius_px: float) -> float:
+    """Arclength (px) between the two tangents a passage through a junction compares.
+
+    Each branch's direction is the chord from ``_NEAR_PX + radius`` to
+    ``_NEAR_PX + radius + _CHORD_PX`` beyond the node, i.e. the tangent about
+    ``_NEAR_PX + radius + _CHORD_PX / 2`` from it; a passage compares two of
+    them, on either side.
+    """
+    return 2.0 * (_NEAR_PX + radius_px + 0.5 * _CHORD_PX)
+
+
+def junction_bend_bound(params: CenterlineParams, span_px: float, predicted: bool = False) -> float:
+    """Largest deflection (rad) one filament can show between the tangents of a junction passage.
+
+    Without a persistence length (``params.lp_px`` None) this is
+    ``max_deflection_deg``. With one, it is physics: a filament of
+    persistence length ``lp`` lying near a surface is a worm-like chain
+    whose tangent angle diffuses along its arclength,
+    ``<(theta(s) - theta(0))^2> = s / lp`` (2D), so over the junction's span
+    ``s`` (:func:`junction_span_px`) the thermal deflection has the standard
+    deviation ``sqrt(s / lp)``. The branch directions themselves are chords of
+    a pixel chain over ``_CHORD_PX`` px whose ends are uncertain by about half
+    a pixel, so each tangent is off by about ``0.5 sqrt(2) / _CHORD_PX`` rad
+    and their difference by ``sqrt(2)`` times that (0.1 rad). The bound is
+    ``junction_bend_sigmas`` of their quadrature sum: for actin (lp 17 um) at
+    0.103 um/px and a point junction (span 16 px, 1.65 um) 2.5 x 0.33 rad =
+    47 deg, about the 50 deg the geometry alone used to take; a microtubule
+    (lp of millimetres) bends at most about 15 deg there.
+
+    Flow- and motor-driven bends (a U turn's fold, a dynein-driven loop) are
+    far tighter than thermal ones (radii down to 0.2 um: several radians over
+    the span), but not random: they persist from frame to frame. Where the
+    previous frame's centreline predicts a passage's bend
+    (:class:`_PriorBends`), the passage is compared with that prediction
+    instead (``predicted``): the two frames' thermal deflections are
+    independent (frames lie much further apart than a 2 um segment's
+    relaxation time), so the thermal variance doubles.
+    """
+    if params.lp_px is None or not params.lp_px > 0:
+        return math.radians(params.max_deflection_deg)
+    tangent_error = math.sqrt(2.0) * 0.5 * math.sqrt(2.0) / _CHORD_PX
+    thermal = (2.0 if predicted else 1.0) * span_px / params.lp_px
+    return params.junction_bend_sigmas * math.sqrt(thermal + tangent_error**2)
 
 
 def _best_pairings(dirs: list, max_deflection: float) -> list:
@@ -115,8 +172,12 @@ class _Strand:
         return np.vstack(parts)
 
 
-def _pair_all(graph: SkeletonGraph, max_deflection: float, min_margin: float):
-    """Pair the branches at every junction; returns (partner map, margins)."""
+def _pair_all(graph: SkeletonGraph, params: CenterlineParams):
+    """Pair the branches at every junction; returns (partner map, margins).
+
+    The largest deflection a pair may have is :func:`junction_bend_bound`
+    over the node's span (physics when ``lp_px`` is known).
+    """
     partner = {}
     margins = {}
     for node, kind in enumerate(graph.kinds):
@@ -126,7 +187,8 @@ def _pair_all(graph: SkeletonGraph, max_deflection: float, min_margin: float):
         if len(ends) < 2:
             continue
         dirs = [_outward(graph, k, end) for k, end in ends]
-        options = _best_pairings(dirs, max_deflection)
+        bound = junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0)))
+        options = _best_pairings(dirs, bound)
         best_cost, best_pairs = options[0]
         margin = options[1][0] - best_cost if len(options) > 1 else math.inf
         margins[node] = margin
@@ -180,6 +242,21 @@ def _strand_length(graph: SkeletonGraph, strand: _Strand) -> float:
     return float(sum(graph.edges[k].length for k, _ in strand.steps))
 
 
+def _trail_length(graph: SkeletonGraph, strand: _Strand) -> float:
+    """Contour length (px) of a strand's skeleton path, smoothed, to compare with a prior's.
+
+    An 8-connected pixel chain is longer than the line it digitises (by up
+    to 8 %, at 22.5 deg: each diagonal step counts sqrt 2), which a filament
+    of known length cannot afford when trails are told apart by a few
+    percent; four passes of [1, 2, 1] / 4 smoothing take the staircase out
+    (a rendered 9 um rod: 91.5 px as a chain, 86.0 smoothed, 87.4 true; the
+    ends the skeleton misses are added by the caller).
+    """
+    from .refine import _binomial_smooth
+
+    return float(contour_length(_binomial_smooth(strand.points(graph), 4)))
+
+
 def _trails(graph: SkeletonGraph, max_trails: int) -> list:
     """Edge-simple trails between tips (each edge at most once), as _Strands."""
     adjacency: dict = {}
@@ -223,6 +300,68 @@ def _mean_distance(a: np.ndarray, b: np.ndarray) -> float:
     b = b[:: max(1, len(b) // 60)]
     d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
     return 0.5 * (d.min(axis=1).mean() + d.min(axis=0).mean())
+
+
+def _node_pairing(graph: SkeletonGraph, node: int, params: CenterlineParams):
+    """(ends, best cost, best pairs, margin) of one junction's branch pairing."""
+    ends = _edge_ends_at(graph, node)
+    dirs = [_outward(graph, k, end) for k, end in ends]
+    options = _best_pairings(dirs, junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0))))
+    margin = options[1][0] - options[0][0] if len(options) > 1 else math.inf
+    return ends, options[0][0], options[0][1], margin
+
+
+def merge_crossing_overlaps(graph: SkeletonGraph, params: CenterlineParams) -> list:
+    """Make the two junctions of a shallow crossing one node where that explains it better (in place).
+
+    Two filaments crossing at a shallow angle stay within the blur of each
+    other over a stretch of ``2 w / tan(theta)`` (``w`` the mask's half
+    width), which the skeleton turns into one edge between two junctions of
+    three branches each (at 30 deg, 12-20 px). Paired at each junction
+    alone, the branches are ambiguous (the shared edge's direction is the
+    average of the two filaments'); as one node of four branches (the
+    edge contracted, :func:`actintrack.centerline.graph._contract_edge`),
+    each filament runs straight through it. The contraction is kept when
+    that pairing joins every branch of one junction to one of the other
+    (both filaments pass through the overlap) with at least
+    ``min_pairing_margin_deg`` to spare and better than either junction
+    alone, and the edge is no longer than ``crossing_overlap_px``.
+
+    Returns the positions (px) of the merged nodes.
+    """
+    import copy
+
+    from .graph import _contract_edge
+
+    merged = []
+    if params.crossing_overlap_px <= 0:
+        return merged
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    for _ in range(len(graph.edges)):
+        deg = graph.degrees()
+        done = True
+        for k, e in enumerate(graph.edges):
+            if (e.a == e.b or graph.kinds[e.a] != "junction" or graph.kinds[e.b] != "junction"
+                    or deg[e.a] != 3 or deg[e.b] != 3 or e.length > params.crossing_overlap_px):
+                continue
+            alone = min(_node_pairing(graph, e.a, params)[3], _node_pairing(graph, e.b, params)[3])
+            side_a = {(j, end) for j, end in _edge_ends_at(graph, e.a) if j != k}
+            trial = copy.deepcopy(graph)
+            _contract_edge(trial, k)
+            # the edges after k moved down by one in the trial graph
+            renumber = {j: (j if j < k else j - 1) for j in range(len(graph.edges)) if j != k}
+            from_a = {(renumber[j], end) for j, end in side_a}
+            ends, _, pairs, margin = _node_pairing(trial, e.a, params)
+            through = len(pairs) == 2 and all((ends[i] in from_a) != (ends[j] in from_a) for i, j in pairs)
+            if through and margin >= min_margin and margin > alone:
+                graph.nodes, graph.kinds, graph.edges, graph.radius = (trial.nodes, trial.kinds, trial.edges,
+                                                                       trial.radius)
+                merged.append(np.asarray(graph.nodes[e.a], dtype=float))
+                done = False
+                break
+        if done:
+            break
+    return merged
 
 
 @dataclass
@@ -269,9 +408,10 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
     if len(edges) == 1:
         return PathChoice(edges[0].points, "ok", info)
 
-    max_defl = math.radians(params.max_deflection_deg)
-    min_margin = math.radians(params.min_pairing_margin_deg)
-    partner, margins = _pair_all(graph, max_defl, min_margin)
+    partner, margins = _pair_all(graph, params)
+    meeting = _ends_meeting(graph, params, margins, prior)
+    if meeting is not None:
+        return meeting
     strands = _strands(graph, partner)
     lengths = [_strand_length(graph, s) for s in strands]
     info["junction_margins_deg"] = [round(math.degrees(m), 1) if math.isfinite(m) else None
@@ -301,7 +441,7 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
         # runs where the prior ran (mean distance under 3 px): the prior
         # says where the end is.
         pts = main.points(graph)
-        length = _strand_length(graph, main) + end_allowance_px
+        length = _trail_length(graph, main) + end_allowance_px
         rel = (length - prior.length_px) / prior.length_px
         dist = _mean_distance(pts, np.asarray(prior.points_rc, dtype=float))
         info["trail_vs_prior"] = (round(rel, 4), round(dist, 2))
@@ -317,6 +457,81 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
     return choice
 
 
+def _ends_meeting(graph: SkeletonGraph, params: CenterlineParams, margins: dict,
+                  prior: Prior | None) -> PathChoice | None:
+    """Two filaments whose ends meet in a sharp "<": each its own filament, both ending at the vertex.
+
+    Where two filaments' ends meet at an angle of a few tens of degrees,
+    the mask merges them over the last ``w / sin(angle / 2)`` px (``w`` its
+    half width) into one stem, and the skeleton is a "Y": a junction with
+    the two arms and a short stem to a tip (the vertex). Each arm continues
+    straight into the stem (both pairings within the bend bound), the two
+    arms cannot be one filament (the deflection between them is beyond the
+    bound: a "<" is not a smooth path), and neither arm pairs with the stem
+    better than the other by ``min_pairing_margin_deg`` (where one does,
+    that one passes on and the other is a T's foot,
+    :func:`_crossing_partners`). The object is then two filaments, each an
+    arm and the stem, ending at the stem's tip; the stem's light is both
+    (its profiles put each between them, where they are within a pixel or
+    two of each other). The stem is at most ``contact_stem_px`` long, and
+    :func:`actintrack.centerline.detect.trace_object` checks that it carries
+    both ends' light.
+
+    The longer arm (with a prior: the one nearer the prior) is the object's
+    filament, the other its partner; both are judged by the same rules as
+    any filament. Returns None where the object is not such a "Y".
+    """
+    if params.contact_stem_px <= 0 or len(graph.edges) != 3:
+        return None
+    junctions = [i for i, k in enumerate(graph.kinds) if k == "junction"]
+    if len(junctions) != 1:
+        return None
+    node = junctions[0]
+    ends = _edge_ends_at(graph, node)
+    if len(ends) != 3 or any(graph.edges[k].a == graph.edges[k].b for k, _ in ends):
+        return None
+    far = [graph.edges[k].b if end == 0 else graph.edges[k].a for k, end in ends]
+    if any(graph.kinds[n] != "tip" for n in far):
+        return None
+    stem_i = int(np.argmin([graph.edges[k].length for k, _ in ends]))
+    if graph.edges[ends[stem_i][0]].length > params.contact_stem_px:
+        return None
+    arm_i = [i for i in range(3) if i != stem_i]
+    dirs = [_outward(graph, k, end) for k, end in ends]
+    bound = junction_bend_bound(params, junction_span_px(graph.radius.get(node, 0.0)))
+
+    def deflection(i, j):
+        return math.acos(float(np.clip(-np.dot(dirs[i], dirs[j]), -1.0, 1.0)))
+
+    into_stem = [deflection(i, stem_i) for i in arm_i]
+    if max(into_stem) > bound or deflection(*arm_i) <= bound:
+        return None
+    margin = abs(into_stem[0] - into_stem[1])
+    if margin >= math.radians(params.min_pairing_margin_deg):
+        return None
+    stem_k, stem_end = ends[stem_i]
+    stem_pts = graph.edges[stem_k].points if stem_end == 0 else graph.edges[stem_k].points[::-1]
+    arms = []
+    for i in arm_i:
+        k, end = ends[i]
+        pts = graph.edges[k].points if end == 1 else graph.edges[k].points[::-1]  # tip -> junction
+        arms.append((np.vstack([pts, stem_pts[1:]]), k))
+    if prior is not None:
+        prior_pts = np.asarray(prior.points_rc, dtype=float)
+        arms.sort(key=lambda a: _mean_distance(a[0], prior_pts))
+    else:
+        arms.sort(key=lambda a: -graph.edges[a[1]].length)
+    (main_pts, main_k), (other_pts, other_k) = arms
+    merged = [np.asarray(graph.nodes[node], dtype=float).tolist()]
+    info = {"n_junctions": 1, "n_edges": 3, "ends_meeting": True, "stem_rc": stem_pts,
+            "arms_rc": [graph.edges[main_k].points, graph.edges[other_k].points],
+            "junction_margins_deg": [round(math.degrees(margins.get(node, math.inf)), 1)],
+            "crossing_nodes": merged, "other_strands_rc": [other_pts],
+            "partners": [{"points": other_pts, "crossing_nodes": merged,
+                          "other_strands_rc": [graph.edges[main_k].points]}]}
+    return PathChoice(main_pts, "ok", info)
+
+
 def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margins: dict,
                        params: CenterlineParams) -> list:
     """Strands of other filaments crossing the chosen trail: each its own filament.
@@ -326,33 +541,55 @@ def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margi
     across, paired by tangent continuity: the pairing of least total
     deflection, see :func:`_best_pairings`), every junction it passes is
     paired with at least ``min_pairing_margin_deg`` to spare, and it is at
-    least ``min_length_px`` long. A branch that stops at the trail (a T's
-    foot, a "<") is no such strand: it ends at the junction, not at a tip.
+    least ``min_length_px`` long.
+
+    A strand that runs from a tip to a junction the trail passes through,
+    and stops there unpaired (the pairing found no branch it continues
+    straight into, with the junction's margin to spare), is a filament
+    whose end touches the trail's side: a T's foot. It is traced as its own
+    filament ending at the contact (``contact_rc``: the junction, on the
+    trail; :func:`actintrack.centerline.detect.detect_filaments` ends its
+    refined centreline on the trail's). The trail passes the junction, so
+    the foot cannot be the trail's own end touching its body (that trail
+    would end at the junction, and is judged by :func:`_judge_trail`).
 
     Returns a list of dicts: ``points`` (skeleton path, px), ``crossing_nodes``
-    (junctions it passes) and ``other_strands_rc`` (every edge it does not
-    use: the trail's light and the rest are not its own).
+    (junctions it passes or ends on), ``other_strands_rc`` (every edge it does
+    not use: the trail's light and the rest are not its own) and, for a
+    foot, ``contact_rc``.
     """
     used = {k for k, _ in main.steps}
     main_nodes = set(main.nodes)
+    passed = set(main.nodes[1:-1])
     min_margin = math.radians(params.min_pairing_margin_deg)
     out = []
     for strand in strands:
         if strand.closed or not strand.steps or any(k in used for k, _ in strand.steps):
             continue
-        if graph.kinds[strand.nodes[0]] != "tip" or graph.kinds[strand.nodes[-1]] != "tip":
-            continue
+        kinds = (graph.kinds[strand.nodes[0]], graph.kinds[strand.nodes[-1]])
+        contact = None
+        if kinds != ("tip", "tip"):
+            if sorted(kinds) != ["junction", "tip"] or not params.trace_contact_feet:
+                continue
+            end_node = strand.nodes[-1] if kinds[1] == "junction" else strand.nodes[0]
+            if end_node not in passed or margins.get(end_node, math.inf) < min_margin:
+                continue
+            contact = end_node
         inner = [n for n in strand.nodes[1:-1] if graph.kinds[n] == "junction"]
-        if not inner or not any(n in main_nodes for n in inner):
+        if contact is None and (not inner or not any(n in main_nodes for n in inner)):
             continue
         if any(margins.get(n, math.inf) < min_margin for n in inner):
             continue
         if _strand_length(graph, strand) < params.min_length_px:
             continue
         own = {k for k, _ in strand.steps}
-        out.append({"points": strand.points(graph),
-                    "crossing_nodes": [np.asarray(graph.nodes[n]).tolist() for n in sorted(set(inner))],
-                    "other_strands_rc": [graph.edges[k].points for k in range(len(graph.edges)) if k not in own]})
+        nodes = sorted(set(inner) | ({contact} if contact is not None else set()))
+        spec = {"points": strand.points(graph),
+                "crossing_nodes": [np.asarray(graph.nodes[n]).tolist() for n in nodes],
+                "other_strands_rc": [graph.edges[k].points for k in range(len(graph.edges)) if k not in own]}
+        if contact is not None:
+            spec["contact_rc"] = np.asarray(graph.nodes[contact], dtype=float)
+        out.append(spec)
     return out
 
 
@@ -365,26 +602,87 @@ def _trail_key(trail: _Strand) -> tuple:
 
 
 def _passage_deflections(graph: SkeletonGraph, strand: _Strand) -> list:
-    """Deflection (rad) of a strand at each junction it passes through."""
+    """(node, deflection (rad)) of a strand at each junction it passes through."""
     out = []
-    for (k1, r1), (k2, r2) in zip(strand.steps[:-1], strand.steps[1:]):
+    for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
         d_in = _outward(graph, k1, 1 if not r1 else 0)
         d_out = _outward(graph, k2, 0 if not r2 else 1)
-        out.append(math.acos(float(np.clip(-np.dot(d_in, d_out), -1.0, 1.0))))
+        out.append((node, math.acos(float(np.clip(-np.dot(d_in, d_out), -1.0, 1.0)))))
     return out
 
 
-def _against_pairing(graph: SkeletonGraph, strand: _Strand, partner: dict, margins: dict,
-                     min_margin: float) -> bool:
-    """Whether a strand passes a confidently paired junction other than as paired."""
-    for (k1, r1), (k2, r2), node in zip(strand.steps[:-1], strand.steps[1:], strand.nodes[1:-1]):
-        if margins.get(node, math.inf) < min_margin:
+def _signed_angle(u: np.ndarray, v: np.ndarray) -> float:
+    """Signed angle (rad) turning direction ``u`` into ``v``."""
+    return math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u[0] * v[0] + u[1] * v[1]))
+
+
+class _PriorBends:
+    """The previous frame's centreline as the prediction of a filament's bends at junctions.
+
+    For a passage through a junction, the prior's points nearest to the two
+    places where the passage's directions are measured (within
+    ``reach_px``, each running along the trail's heading there, and no
+    further apart along the prior than ``max_span_px``: the same pass, not
+    the other strand of a loop) give the prior's own deflection over that
+    stretch, signed along the trail's direction of travel.
+    """
+
+    def __init__(self, prior: Prior, reach_px: float):
+        self.points = np.asarray(prior.points_rc, dtype=float)
+        self.s = arclength(self.points)
+        t = np.gradient(self.points, axis=0)
+        self.tangents = t / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12)[:, None]
+        self.reach = reach_px
+
+    def _nearest(self, point: np.ndarray, heading: np.ndarray):
+        d = np.hypot(self.points[:, 0] - point[0], self.points[:, 1] - point[1])
+        d = np.where(np.abs(self.tangents @ heading) >= math.cos(math.radians(45.0)), d, np.inf)
+        i = int(np.argmin(d))
+        return i if d[i] <= self.reach else None
+
+    def deflection(self, p_in, p_out, heading_in, heading_out, max_span_px: float) -> float | None:
+        """The prior's signed deflection over a passage, or None where it does not run there."""
+        i = self._nearest(p_in, heading_in)
+        j = self._nearest(p_out, heading_out)
+        if i is None or j is None or i == j or abs(self.s[j] - self.s[i]) > max_span_px:
+            return None
+        sign = 1.0 if j > i else -1.0  # travel along the prior from i to j
+        if sign * float(self.tangents[i] @ heading_in) < 0 or sign * float(self.tangents[j] @ heading_out) < 0:
+            return None  # the prior runs the other way here: not this passage
+        return _signed_angle(sign * self.tangents[i], sign * self.tangents[j])
+
+
+def _candidate_passes(graph: SkeletonGraph, cand: _Strand, params: CenterlineParams, partner: dict,
+                      margins: dict, bends: "_PriorBends | None") -> bool:
+    """Whether a candidate trail passes every junction as one filament can.
+
+    A passage is fine when it deflects within :func:`junction_bend_bound` and
+    does not break a confident pairing there (arrive on, or leave by, a
+    branch the junction's pairing gave to another with the pairing margin),
+    or when the prior predicts it: the prior had the same bend at that place
+    (:class:`_PriorBends`), within the two-frame bound. The prior then
+    overrides the pairing, which knows only tangent continuity (a loop's
+    crossing merged by the junction with a tight bend of the filament:
+    mt_wavy_noisy frames 9-10 and 31, mt_dynein_loops frames 22-23).
+    """
+    min_margin = math.radians(params.min_pairing_margin_deg)
+    for (k1, r1), (k2, r2), node in zip(cand.steps[:-1], cand.steps[1:], cand.nodes[1:-1]):
+        end_in, end_out = (0 if r1 else 1), (1 if r2 else 0)
+        heading_in, heading_out = -_outward(graph, k1, end_in), _outward(graph, k2, end_out)
+        theta = _signed_angle(heading_in, heading_out)
+        span = junction_span_px(graph.radius.get(node, 0.0))
+        confident = margins.get(node, math.inf) >= min_margin
+        if abs(theta) <= junction_bend_bound(params, span) and not (
+                confident and partner.get((k1, end_in)) != (k2, end_out)):
             continue
-        arriving = (k1, 0) if r1 else (k1, 1)
-        leaving = (k2, 1) if r2 else (k2, 0)
-        if partner.get(arriving) != leaving:
-            return True
-    return False
+        if bends is None:
+            return False
+        predicted = bends.deflection(_outward_point(graph, k1, end_in), _outward_point(graph, k2, end_out),
+                                     heading_in, heading_out, 2.0 * span + 10.0)
+        if predicted is None or abs(math.remainder(theta - predicted, 2.0 * math.pi)) > junction_bend_bound(
+                params, span, predicted=True):
+            return False
+    return True
 
 
 def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: CenterlineParams, prior: Prior,
@@ -405,19 +703,17 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     junctions over pi (weight 0.1); the margin between the best and the
     second-best score is recorded (``prior_cost_margin``).
     """
-    max_defl = math.radians(params.max_deflection_deg)
+    bends = _PriorBends(prior, reach_px=2.0 * params.prior_match_radius_px)
     candidates, seen, n_cornered = [], set(), 0
     for cand in _trails(graph, params.max_trails) + [s for s in strands if not s.closed]:
         key = _trail_key(cand)
         if key in seen:
             continue
         seen.add(key)
-        deflections = _passage_deflections(graph, cand)
-        if (deflections and max(deflections) > max_defl) or _against_pairing(
-                graph, cand, partner, margins, math.radians(params.min_pairing_margin_deg)):
+        if not _candidate_passes(graph, cand, params, partner, margins, bends):
             n_cornered += 1
             continue
-        candidates.append((cand, sum(deflections)))
+        candidates.append((cand, sum(theta for _, theta in _passage_deflections(graph, cand))))
     info = {"n_candidates": len(candidates), "n_cornered_candidates": n_cornered}
     if not candidates:
         return None, info
@@ -425,7 +721,7 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     scored = []
     for cand, turning in candidates:
         pts = cand.points(graph)
-        length = _strand_length(graph, cand) + end_allowance_px
+        length = _trail_length(graph, cand) + end_allowance_px
         length_err = abs(length - prior.length_px) / prior.length_px
         dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
         scored.append((length_err + 0.5 * dist + 0.1 * turning / math.pi, len(scored)))
