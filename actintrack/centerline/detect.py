@@ -182,12 +182,38 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     if longest < params.min_length_px or longest**2 / max(area_px, 1) < params.min_elongation:
         return None, "too_small", float(skeleton_length), diag
     if choice.points is None:
-        return None, choice.status, float(skeleton_length), diag
-    for partner in diag.get("partners", ()):
-        partner["pruned"] = graph.pruned
-    return trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
-                      skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop, smoothed_crop,
-                      threshold, blur_sigma_px)
+        result = None, choice.status, float(skeleton_length), diag
+    else:
+        for partner in diag.get("partners", ()):
+            partner["pruned"] = graph.pruned
+        result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned,
+                            other_strands, skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop,
+                            smoothed_crop, threshold, blur_sigma_px)
+    if result[1] == "self_contact" and params.fold_trace and mask_crop is not None and not other_strands:
+        # the mask merged strands of the filament: trace them on the raw
+        # frame's ridges instead (issue 13)
+        result = _trace_merged_strands(signal, result, mask_crop, offset_rc, noise_sigma, params, prior)
+    return result
+
+
+def _trace_merged_strands(signal, refused: tuple, mask_crop, offset_rc, noise_sigma, params, prior):
+    """A ``self_contact`` object traced again by :func:`folds.trace_fold`; the refusal stands unless it is ok."""
+    from .folds import trace_fold
+
+    _, _, skeleton_length, diag = refused
+    points, info = trace_fold(signal, mask_crop, offset_rc, noise_sigma, params,
+                              None if prior is None else prior.points_rc)
+    fold_diag = dict(diag, **info, fold_traced=True)
+    if points is None:
+        diag.update(info)
+        return refused
+    judged = judge_trace(signal, points, info, [], skeleton_length, fold_diag, noise_sigma, params, offset_rc,
+                         mask_crop, ends_from_model=True)
+    if judged[1] != "ok":
+        diag.update(info, fold_refused=f"{judged[1]} by the rules")
+        return refused
+    fold_diag.pop("best_guess_rc", None)
+    return judged
 
 
 def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, other_strands: list,
@@ -269,10 +295,29 @@ def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, oth
     diag.update(rinfo)
     if points is None:
         return None, "out_of_focus", float(skeleton_length), diag
-    status = "ok"
     if rinfo.get("doubled_run_px", 0.0) >= params.min_contact_px:
         diag["best_guess_rc"] = points
         return None, "self_contact", float(skeleton_length), diag
+    return judge_trace(signal, points, rinfo, other_strands, skeleton_length, diag, noise_sigma, params,
+                       offset_rc, mask_crop)
+
+
+def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_strands: list,
+                skeleton_length: float, diag: dict, noise_sigma: float, params: CenterlineParams, offset_rc,
+                mask_crop: np.ndarray | None = None, ends_from_model: bool = False):
+    """The rules a refined centreline must pass to be ``ok`` (see :func:`trace_path`).
+
+    ``rinfo`` holds the refinement's ``psf_sigma_px``, ``amplitude`` and
+    ``snr``. ``ends_from_model``: the ends were placed by a model of the
+    whole object's light (:mod:`actintrack.centerline.folds`), which holds
+    the body's light beside an end too, so an end lying on the body does
+    not make its length unmeasured.
+
+    Returns
+    -------
+    (points_rc or None, status, skeleton_length_px, diagnostics)
+    """
+    status = "ok"
     if params.min_bend_radius_px > 0 and len(points) >= 5:
         _, kappa = curvature(points)
         tightest = float(np.nanmax(np.abs(kappa[1:-1])))
@@ -283,7 +328,8 @@ def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, oth
             diag["corner"] = True
             diag["best_guess_rc"] = points
             return None, "ambiguous", float(skeleton_length), diag
-    touching = end_touches_body(points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    psf_sigma = rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5)
+    touching = 0 if ends_from_model else end_touches_body(points, psf_sigma)
     if touching:
         diag["end_touches_body"] = touching
         diag["best_guess_rc"] = points

@@ -153,6 +153,35 @@ class CenterlineParams:
     end_hook_deg : float
         The turn (deg) between the end piece and the path beyond it that
         makes such a hook.
+    fold_trace : bool
+        Trace an object refused as ``self_contact`` (the mask merged two of
+        its strands) again on the raw frame's ridges with a model of the
+        whole object's light (:mod:`actintrack.centerline.folds`).
+    fold_min_chain_px : float
+        Chains of linked line points shorter than this (px) are left out of
+        the candidate paths (noise; the light checks still see them).
+    fold_max_join_px : float
+        Largest gap (px) between two chains that a candidate path bridges
+        (the apex of a fold, where the ridge detector loses the line: its
+        half circumference is 7 px for a 0.45 um fold).
+    fold_candidates : int
+        Candidate paths through the chains that are fitted (cheapest first).
+    fold_min_margin : float
+        The fitted candidate of least residual sum of squares must beat the
+        next distinct one by at least this many residual variances (twice
+        the log-likelihood ratio; 25 is five sigmas) to be ``ok``.
+    fold_max_end_sd_px : float
+        Largest standard error (px) of an end's position along its tangent
+        in the light model: an end lying on the body that the light cannot
+        place is not measured. 1 px is about 1 % of an 8 um filament.
+    fold_max_local_chi2 : float
+        Largest mean squared residual of the light model, in units of the
+        pixel variance (background plus the line's shot noise, both fitted),
+        over the pixels within 1.5 PSF sigma of the line along any three
+        control points (6 px). Some 30-60 pixels each: by noise the largest
+        of a few dozen such means stays below about 1.8; a strand missed,
+        claimed where there is none or traced zigzagging between two arms
+        leaves several times the variance.
     """
 
     spur_length_px: float = 8.0
@@ -197,6 +226,13 @@ class CenterlineParams:
     ridge_low_snr: float = 3.0
     end_hook_px: float = 6.0
     end_hook_deg: float = 40.0
+    fold_trace: bool = True
+    fold_min_chain_px: float = 3.0
+    fold_max_join_px: float = 9.0
+    fold_candidates: int = 3
+    fold_min_margin: float = 25.0
+    fold_max_end_sd_px: float = 1.0
+    fold_max_local_chi2: float = 2.5
 
     def __post_init__(self):
         if self.smoothing not in ("sure", "gcv", "none"):
