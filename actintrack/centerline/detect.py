@@ -211,6 +211,8 @@ def _trace_merged_strands(signal, refused: tuple, mask_crop, offset_rc, noise_si
                          mask_crop, ends_from_model=True)
     if judged[1] != "ok":
         diag.update(info, fold_refused=f"{judged[1]} by the rules")
+        diag["fold_rules"] = {k: v for k, v in judged[3].items() if k in (
+            "max_curvature_per_px", "corner", "unexplained_ridge_px", "dark_stretch_px", "light_beyond_bend")}
         return refused
     fold_diag.pop("best_guess_rc", None)
     return judged
@@ -321,6 +323,15 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
     if params.min_bend_radius_px > 0 and len(points) >= 5:
         _, kappa = curvature(points)
         tightest = float(np.nanmax(np.abs(kappa[1:-1])))
+        if ends_from_model:
+            # a trace of the light model bends through a fold with the
+            # noise of every point's own curvature (the max over a fold's
+            # points read 0.6-0.7/px for a true 0.46/px): the turn over
+            # 3 px of arclength is what the fold's radius is (a corner of
+            # a "<" turns 2.6 rad within it, 0.9/px)
+            from .folds import windowed_curvature
+
+            tightest = windowed_curvature(points, 3.0)
         diag["max_curvature_per_px"] = round(tightest, 3)
         if tightest * params.min_bend_radius_px > 1.0:
             # a corner: two filaments meeting (a "<", a T traced round its

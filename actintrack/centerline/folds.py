@@ -61,7 +61,7 @@ from ..shape import arclength, contour_length
 from .params import CenterlineParams
 from .refine import _smooth_resample, _tangents_normals, _uniform, smooth_points
 
-__all__ = ["link_line_points", "candidate_paths", "fit_line_model", "trace_fold"]
+__all__ = ["link_line_points", "candidate_paths", "fit_line_model", "trace_fold", "windowed_curvature"]
 
 #: Gauss-Newton iterations per pass, and passes (the control points are
 #: made uniform again between passes, after the ends moved).
@@ -69,6 +69,7 @@ _ITERATIONS = 8
 _PASSES = 3
 #: Arclength cut off each end of a chain of line points before joining (px).
 _CHAIN_TRIM_PX = 1.5
+_SPACING = float(__import__("os").environ.get("FOLD_SP", "2.0"))
 
 
 def link_line_points(rc: np.ndarray, tangent: np.ndarray, max_gap_px: float = 2.5,
@@ -435,6 +436,47 @@ def fit_line_model(signal: np.ndarray, path: np.ndarray, noise_sigma: float, all
             "n_pixels": int(len(values))}
 
 
+def windowed_curvature(points: np.ndarray, window_px: float) -> float:
+    """Largest mean curvature (1/px) over any stretch of ``window_px`` of arclength (turn over length)."""
+    pts = np.asarray(points, dtype=float)
+    d = np.diff(pts, axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    keep = seg > 1e-9
+    d, seg = d[keep], seg[keep]
+    if len(d) < 3:
+        return 0.0
+    theta = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    mid = np.concatenate([[0.0], np.cumsum(seg)])[:-1] + 0.5 * seg  # arclength of each segment's middle
+    j = np.searchsorted(mid, mid + window_px)
+    valid = j < len(mid)
+    if not valid.any():
+        return float(abs(theta[-1] - theta[0]) / max(mid[-1] - mid[0], 1e-9))
+    i = np.flatnonzero(valid)
+    return float(np.max(np.abs(theta[j[i]] - theta[i]) / (mid[j[i]] - mid[i])))
+
+
+def _third_difference_scale(points: np.ndarray, sigmas: np.ndarray) -> float:
+    """How much the fitted points scatter along their normals beyond their stated errors (>= 1).
+
+    The linearised errors of the light model ignore that neighbouring
+    control points share pixels (their errors are anticorrelated, a zigzag
+    the data hardly constrain); SURE trusting them under-smooths, and the
+    straight stretches come out wavy (E 10-50 high on a J hook). For
+    independent errors the normal component of the third difference
+    ``z_{i+2} - 3 z_{i+1} + 3 z_i - z_{i-1}`` has variance ``20 sigma^2``,
+    while a curve of slowly varying curvature leaves almost none (the MAD
+    ignores a fold's apex); only ever used to widen the errors.
+    """
+    z = np.asarray(points, dtype=float)
+    if len(z) < 12:
+        return 1.0
+    _, nrm = _tangents_normals(z)
+    d3 = z[3:] - 3.0 * z[2:-1] + 3.0 * z[1:-2] - z[:-3]
+    e = np.sum(d3 * nrm[1:-2], axis=1) / np.maximum(0.5 * (sigmas[1:-2] + sigmas[2:-1]), 1e-9)
+    mad = float(np.median(np.abs(e - np.median(e))))
+    return max(1.0, 1.482602218505602 * mad / math.sqrt(20.0))
+
+
 def _trim(points: np.ndarray, cut_px: float) -> np.ndarray:
     """A polyline with ``cut_px`` of arclength cut off at each end (unchanged when that leaves too little)."""
     s = arclength(points)
@@ -524,7 +566,7 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
         return None, info
     fits = []
     for start in starts:
-        fit = fit_line_model(signal, start, noise_sigma, allowed, (R0, C0), sigma0=psf)
+        fit = fit_line_model(signal, start, noise_sigma, allowed, (R0, C0), sigma0=psf, spacing_px=_SPACING)
         if fit is not None:
             fits.append(fit)
     if not fits:
@@ -553,7 +595,9 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     if not ratio <= params.fold_max_local_chi2:
         info["fold_refused"] = "residuals"
         return None, info
-    z, _ = smooth_points(best["points"], best["sigmas"], method=params.smoothing if params.smoothing != "none"
-                         else "none", scale=params.smoothing_scale, order=params.smoothing_order,
-                         dof_penalty=params.dof_penalty)
+    import os
+    mode = os.environ.get("FOLD_SM", "sure")
+    sigmas = best["sigmas"] * _third_difference_scale(best["points"], best["sigmas"])
+    z, _ = smooth_points(best["points"], sigmas, method=mode, scale=params.smoothing_scale,
+                         order=params.smoothing_order, dof_penalty=params.dof_penalty)
     return _smooth_resample(z, params.spacing_px), info
