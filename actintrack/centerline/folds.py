@@ -24,7 +24,7 @@ each arm. This module traces the filament from them:
 3. **Model fit** (:func:`fit_line_model`): each candidate is the start of a
    least-squares fit of the whole object's light by a blurred line,
    ``b + A int G_sigma(x - c(s)) ds`` (``G`` a 2D Gaussian, ``c`` the
-   Catmull-Rom curve through control points 2 px apart), over every pixel
+   Catmull-Rom curve through control points 3 px apart), over every pixel
    within ``3 sigma + 2`` px of the curve. Unlike profiles across one
    line, the model holds both arms of a fold, so their overlapping light
    does not pull the arms together (which traces a fold too tight); the
@@ -69,7 +69,12 @@ _ITERATIONS = 8
 _PASSES = 3
 #: Arclength cut off each end of a chain of line points before joining (px).
 _CHAIN_TRIM_PX = 1.5
-_SPACING = float(__import__("os").environ.get("FOLD_SP", "2.0"))
+#: Spacing of the light model's control points (px). 3 px: the fold of a
+#: 0.45 um hairpin (7 px round) still has three, and the points' errors are
+#: less correlated than at 2 px (on bench_topology's folds, 12 frames,
+#: seed 3: 2 px traced the 0.45 um hairpin in 58 % of frames with silent
+#: errors, 3 px in 83 % without).
+_SPACING = 3.0
 
 
 def link_line_points(rc: np.ndarray, tangent: np.ndarray, max_gap_px: float = 2.5,
@@ -566,7 +571,7 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
         return None, info
     fits = []
     for start in starts:
-        fit = fit_line_model(signal, start, noise_sigma, allowed, (R0, C0), sigma0=psf, spacing_px=_SPACING)
+        fit = fit_line_model(signal, start, noise_sigma, allowed, (R0, C0), sigma0=psf)
         if fit is not None:
             fits.append(fit)
     if not fits:
@@ -595,9 +600,7 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     if not ratio <= params.fold_max_local_chi2:
         info["fold_refused"] = "residuals"
         return None, info
-    import os
-    mode = os.environ.get("FOLD_SM", "sure")
     sigmas = best["sigmas"] * _third_difference_scale(best["points"], best["sigmas"])
-    z, _ = smooth_points(best["points"], sigmas, method=mode, scale=params.smoothing_scale,
+    z, _ = smooth_points(best["points"], sigmas, method=params.smoothing, scale=params.smoothing_scale,
                          order=params.smoothing_order, dof_penalty=params.dof_penalty)
     return _smooth_resample(z, params.spacing_px), info
