@@ -263,9 +263,19 @@ def test_folds_closer_than_the_psf_are_not_ok(radius_um):
     rng = np.random.default_rng(14)
     params = _params()
     img, truth = _frame(syn.u_hairpin(8.0, radius_um, orientation_rad=0.5), params, rng)
-    det = _main_detection(detect_filaments(img), coords.um_to_px(truth, params.pixel_size_um, params.ny))
-    assert det.status in ("self_contact", "ambiguous")
-    assert det.points_rc is None
+    truth_px = coords.um_to_px(truth, params.pixel_size_um, params.ny)
+    det = _main_detection(detect_filaments(img), truth_px)
+    if det.status == "ok":
+        # traced from the raw frame's ridges (issue 13, centerline.folds):
+        # then it must be the right shape (the issue's silent-error bounds)
+        from actintrack.shape import bending_energy
+
+        assert abs(det.length_px / shape.contour_length(truth_px) - 1.0) < 0.05
+        e_true = bending_energy(truth_px)
+        assert abs(bending_energy(det.points_rc) - e_true) < 0.15 * e_true + 0.5
+    else:
+        assert det.status in ("self_contact", "ambiguous")
+        assert det.points_rc is None
 
 
 def test_self_touching_loop_is_not_ok():
