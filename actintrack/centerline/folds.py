@@ -39,10 +39,10 @@ each arm. This module traces the filament from them:
    trace; its margin is the next one's excess RSS over the residual
    variance (a log-likelihood ratio, twice). ``ok`` needs a margin of at
    least ``fold_min_margin``, both ends located to better than
-   ``fold_max_end_sd_px``, the residual variance near the line no more
-   than ``fold_max_residual_ratio`` times that of the background (light a
-   strand of the trace does not claim, or a strand claimed where none is,
-   leaves residuals), and then every rule
+   ``fold_max_end_sd_px``, the local residuals near the line no more than
+   ``fold_max_local_chi2`` times the fitted pixel variance (a strand
+   claimed where none is, or traced between two arms, leaves residuals),
+   and then every rule
    :func:`~actintrack.centerline.detect.trace_path` applies to a refined
    trace except those the model replaces (the end fit's, and the mask's
    width).
@@ -303,9 +303,10 @@ def fit_line_model(signal: np.ndarray, path: np.ndarray, noise_sigma: float, all
         errors, px), ``end_sd_px`` (of the two ends along their tangents),
         ``amplitude`` (peak of the line's profile), ``psf_sigma_px``, ``rss``,
         ``residual_var`` (per pixel), ``background_var`` (residual variance
-        of the pixels further than ``3 sigma`` from the line), ``near_var``
-        (residual variance within ``1.5 sigma``), ``n_pixels``. None when
-        the fit fails.
+        of the pixels further than ``3 sigma`` from the line),
+        ``shot_noise_gain`` (variance per unit of model), ``max_local_chi2``
+        (see ``CenterlineParams.fold_max_local_chi2``), ``n_pixels``. None
+        when the fit fails.
     """
     r0, c0 = (int(v) for v in offset_rc)
     h, w = allowed.shape
@@ -526,7 +527,7 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     info : dict
         ``fold_candidates``, ``fold_margin`` (RSS excess of the next
         candidate over the residual variance; inf for a single one),
-        ``fold_end_sd_px``, ``fold_residual_ratio``, ``psf_sigma_px``,
+        ``fold_end_sd_px``, ``fold_max_local_chi2``, ``psf_sigma_px``,
         ``amplitude``, ``snr``, ``fold_refused`` (why, when None).
     """
     info: dict = {}
