@@ -61,7 +61,7 @@ from ..shape import arclength, contour_length
 from .params import CenterlineParams
 from .refine import _smooth_resample, _tangents_normals, _uniform, smooth_points
 
-__all__ = ["link_line_points", "candidate_paths", "fit_line_model", "trace_fold", "windowed_curvature"]
+__all__ = ["link_line_points", "candidate_paths", "fit_line_model", "trace_fold", "windowed_curvature", "end_hooks"]
 
 #: Gauss-Newton iterations per pass, and passes (the control points are
 #: made uniform again between passes, after the ends moved).
@@ -270,7 +270,7 @@ def _catmull_rom_matrix(k: int, sub: int) -> np.ndarray:
 
 
 def fit_line_model(signal: np.ndarray, path: np.ndarray, noise_sigma: float, allowed: np.ndarray,
-                   offset_rc, sigma0: float = 1.5, spacing_px: float = 2.0, sub: int = 4,
+                   offset_rc, sigma0: float = 1.5, spacing_px: float = _SPACING, sub: int = 4,
                    reg: float = 0.05) -> dict | None:
     """Least-squares fit of a blurred line along a starting curve to the light around it.
 
@@ -604,4 +604,51 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     sigmas = best["sigmas"] * _third_difference_scale(best["points"], best["sigmas"])
     z, _ = smooth_points(best["points"], sigmas, method=params.smoothing, scale=params.smoothing_scale,
                          order=params.smoothing_order, dof_penalty=params.dof_penalty)
-    return _smooth_resample(z, params.spacing_px), info
+    points = _smooth_resample(z, params.spacing_px)
+    hooked = end_hooks(points, info["psf_sigma_px"])
+    if hooked:
+        info["fold_end_hooks"] = hooked
+        info["fold_refused"] = "end hook"
+        return None, info
+    return points, info
+
+
+def end_hooks(points: np.ndarray, psf_sigma: float) -> int:
+    """How many ends of a trace bend more sharply than the trace just inside them.
+
+    A free end carries no bending moment, so a filament's curvature does
+    not rise towards its end (it falls to zero there; a curl keeps its
+    curvature at most). The light model places an end from about half a
+    PSF of line, and a fit can bend the last few px into a hook (seen: E
+    30-40 high on 0.6 um hairpins, the hook 3 px long). An end hooks when
+    the mean curvature over its last ``2 sigma + 1`` px exceeds both twice
+    that over the next ``3 (2 sigma + 1)`` px and ``1 / (4 sigma)`` (the
+    bend at which :func:`actintrack.centerline.detect.light_beyond_bends`
+    starts to look: a 5.4 px radius at a 1.3 px PSF).
+    """
+    pts = np.asarray(points, dtype=float)
+    s = arclength(pts)
+    end_px = 2.0 * psf_sigma + 1.0
+    if s[-1] < 5.0 * end_px:
+        return 0
+    count = 0
+    for seq in (pts, pts[::-1]):
+        ss = arclength(seq)
+        tip = seq[ss <= end_px + 1e-9]
+        inner = seq[(ss >= end_px) & (ss <= 4.0 * end_px)]
+        if len(tip) < 3 or len(inner) < 3:
+            continue
+        k_tip = _mean_curvature(tip)
+        k_inner = _mean_curvature(inner)
+        if k_tip > 2.0 * k_inner and k_tip * 4.0 * psf_sigma > 1.0:
+            count += 1
+    return count
+
+
+def _mean_curvature(points: np.ndarray) -> float:
+    """Total turning over arclength of a polyline (1/px)."""
+    d = np.diff(points, axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    d = d[seg > 1e-9]
+    theta = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    return float(np.sum(np.abs(np.diff(theta))) / max(np.sum(seg), 1e-9))
