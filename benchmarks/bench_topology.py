@@ -33,7 +33,23 @@ most frequent track id, the worse of the two filaments); and the other
 statuses. The last line is the silent-error share over the whole benchmark
 (target below 1 %).
 
-Run: ``python benchmarks/bench_topology.py [--quick] [--frames N] [--seed K] [--only TEXT]``
+**Peer** (``--peer``): the ``ridge-detection`` package from PyPI (a pure-Python
+port of Steger's detector, the algorithm of Fiji's Ridge Detection plugin;
+optional, not a dependency: without it the table says "peer not
+installed"), run as a competent user would on the hairpin, J hook and end
+curl classes: on a crop of the frame around the filament (``PEER_CROP_PX``
+beyond the truth's extent, as a user draws a ROI: the port is slow), line
+width 3 px, contrasts from the frame (high: half the line's peak above
+background, low: a fifth), lines shorter than 10 px dropped, position
+correction and line extension on, and the longest line taken as the
+filament, smoothed and resampled as our unrefined traces are
+(``_smooth_resample`` of points 2 px apart). It has no notion of status:
+each frame with a line within ``MATCH_UM`` of the filament counts as
+``ok``. It runs on the first ``--peer-frames`` frames of each of those
+classes (a subset, it is slow); its speed is given per frame as a ratio to
+``process_movie``'s time per frame on the same class in the same run.
+
+Run: ``python benchmarks/bench_topology.py [--quick] [--frames N] [--seed K] [--only TEXT] [--peer] [--peer-frames M]``
 (``--quick``: 8 frames per class, about a minute; default 16; ``--seed K`` other noise
 and placements).
 """
@@ -63,6 +79,9 @@ SHAPE = (192, 192)  # 19.8 um: room for the 14 um alpha loop
 #: A trace whose points lie further than this (um, mean) from every true
 #: filament is matched to none (counted as a silent error: a shape made up).
 MATCH_UM = 0.5
+#: Classes the peer runs on, and the margin of its crop around the truth (px).
+PEER_CLASSES = ("hairpin 0.45um", "hairpin 0.6um", "hairpin 0.8um", "J hook", "end curl")
+PEER_CROP_PX = 12
 
 
 def render_params(seed: int = 11, snr: float = SNR) -> RenderParams:
@@ -198,7 +217,9 @@ def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path, v
     stem = "".join(ch if ch.isalnum() else "_" for ch in name)
     path = workdir / f"{stem}.tif"
     _, truth = render_movie(frames_um, params, path, frame_interval_s=0.1)
+    started = time.perf_counter()
     result = process_movie(path, out=workdir / f"{stem}_out", quiet=True, overlay=False, **(overrides or {}))
+    seconds_per_frame = (time.perf_counter() - started) / len(frames_um)
     scored, per_truth = compare(result.frames, result.centerlines, truth)
     if verbose and scored["silent"].any():
         print(f"{name}: silent errors\n{scored[scored['silent']].to_string()}")
@@ -218,7 +239,91 @@ def run_class(name: str, frames_um: list, params: RenderParams, workdir: Path, v
             "score_med": float(np.median(ok["E_score"])) if len(ok) else np.nan,
             "n_ok_rows": len(ok), "n_silent": int(ok["silent"].sum()), "one_id": one_id,
             "n_bad_length": int((ok["dL"] > 0.05).sum()),
-            "other": ", ".join(f"{k} {v}" for k, v in other.most_common())}
+            "other": ", ".join(f"{k} {v}" for k, v in other.most_common()),
+            "seconds_per_frame": seconds_per_frame, "movie": path, "truth": truth}
+
+
+def peer_available() -> bool:
+    """Whether the optional ``ridge-detection`` package is installed."""
+    import importlib.util
+
+    return importlib.util.find_spec("ridge_detection") is not None
+
+
+def run_peer(row: dict, params: RenderParams, n_frames: int) -> dict:
+    """The ``ridge-detection`` package on the first ``n_frames`` frames of a class (see the module notes)."""
+    import contextlib
+    import io
+    import logging
+
+    import tifffile
+    from ridge_detection.basicGeometry import reset_counter
+    from ridge_detection.lineDetector import LineDetector
+
+    from actintrack import coords
+    from actintrack.centerline.refine import _smooth_resample, _uniform
+    from actintrack.shape import bending_energy, contour_length
+
+    logging.disable(logging.CRITICAL)  # the port logs every step
+    movie = np.asarray(tifffile.imread(row["movie"]), dtype=float)
+    if movie.ndim == 2:
+        movie = movie[None]
+    truth = row["truth"]
+    true_rows = truth.frames.set_index(["frame", "filament"])
+    true_curves = _curves(truth.centerlines)
+    ny = movie.shape[-2]
+    found, dl, de, score, seconds = [], [], [], [], 0.0
+    for frame in range(min(n_frames, len(movie))):
+        img = movie[frame]
+        curve_um = true_curves[(frame, 0)]
+        rc = coords.um_to_px(curve_um, PIXEL_SIZE_UM, ny)
+        r0, c0 = (np.floor(rc.min(axis=0)) - PEER_CROP_PX).astype(int).clip(0)
+        r1, c1 = (np.ceil(rc.max(axis=0)) + PEER_CROP_PX + 1).astype(int)
+        crop = img[r0:r1, c0:c1]
+        peak = float(np.percentile(crop, 99.5) - np.median(crop))
+        config = {"path_to_file": "", "mandatory_parameters": {
+            "Maximum_Line_Length": 0, "Minimum_Line_Length": 10, "Darkline": "LIGHT", "Overlap_resolution": "NONE"},
+            "optional_parameters": {"Line_width": 3.0, "High_contrast": 0.5 * peak, "Low_contrast": 0.2 * peak},
+            "further_options": {"Correct_position": True, "Estimate_width": True, "doExtendLine": True,
+                                "Show_junction_points": False, "Show_IDs": False, "Display_results": False,
+                                "Preview": False, "save_on_disk": False}}
+        started = time.perf_counter()
+        reset_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            lines = LineDetector(params=config).detectLines(crop - np.median(crop))
+        seconds += time.perf_counter() - started
+        best = max(lines, key=lambda ln: ln.estimateLength(), default=None)
+        if best is None or best.num < 4:
+            found.append(False)
+            continue
+        pts_rc = np.column_stack([np.asarray(best.row, float) + r0, np.asarray(best.col, float) + c0])
+        pts_rc = _smooth_resample(_uniform(pts_rc, 2.0), 1.0)
+        pts_um = coords.px_to_um(pts_rc, PIXEL_SIZE_UM, ny)
+        if _mean_distance(pts_um[:: max(1, len(pts_um) // 80)], curve_um) >= MATCH_UM:
+            found.append(False)
+            continue
+        t = true_rows.loc[(frame, 0)]
+        found.append(True)
+        dl.append(abs(contour_length(pts_um) - t["length_um"]) / t["length_um"])
+        de.append(abs(bending_energy(pts_um) - t["energy"]))
+        score.append(de[-1] / (0.15 * t["energy"] + 0.5))
+    logging.disable(logging.NOTSET)
+    n = len(found)
+    return {"class": row["class"], "n": n, "found": float(np.mean(found)) if n else np.nan,
+            "right": float(np.mean([d <= 0.05 and e <= 1.0 for d, e in zip(dl, score)] + [False] * (n - len(dl))))
+            if n else np.nan,
+            "dL_med": float(np.median(dl)) if dl else np.nan, "dE_med": float(np.median(de)) if de else np.nan,
+            "score_med": float(np.median(score)) if score else np.nan,
+            "speed_ratio": (seconds / max(n, 1)) / row["seconds_per_frame"]}
+
+
+def print_peer(rows: list, n_frames: int) -> None:
+    print(f"\npeer: ridge-detection (PyPI), first {n_frames} frames per class, longest line, no status")
+    print(f"{'class':15s} {'n':>3s} {'found %':>7s} {'right %':>7s} {'|dL|/L %':>8s} {'|dE|':>6s} {'score':>6s} "
+          f"{'time / ours':>11s}")
+    for r in rows:
+        print(f"{r['class']:15s} {r['n']:3d} {100 * r['found']:7.0f} {100 * r['right']:7.0f} {100 * r['dL_med']:8.2f} "
+              f"{r['dE_med']:6.2f} {r['score_med']:6.2f} {r['speed_ratio']:10.0f}x")
 
 
 def print_table(rows: list) -> None:
@@ -244,6 +349,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0,
                     help="added to the noise and placement seeds (0: the reference table)")
     ap.add_argument("--verbose", action="store_true", help="print every silent error")
+    ap.add_argument("--peer", action="store_true", help="also run the ridge-detection package (if installed)")
+    ap.add_argument("--peer-frames", type=int, default=4, help="frames per class the peer runs on")
     args = ap.parse_args(argv)
     n = 8 if args.quick else args.frames
     started = time.perf_counter()
@@ -255,8 +362,16 @@ def main(argv=None) -> int:
             if args.only and args.only not in name:
                 continue
             rows.append(run_class(name, frames_um, params, Path(tmp), args.verbose))
+        peer_rows = []
+        if args.peer and peer_available():
+            peer_rows = [run_peer(r, params, args.peer_frames) for r in rows if r["class"] in PEER_CLASSES]
     print(f"peak SNR {args.snr:g}, {n} frames per class, seed {args.seed}")
     print_table(rows)
+    if args.peer:
+        if peer_rows:
+            print_peer(peer_rows, args.peer_frames)
+        elif not peer_available():
+            print("\npeer: ridge-detection not installed (pip install ridge-detection)")
     print(f"({time.perf_counter() - started:.0f} s)")
     return 0
 
