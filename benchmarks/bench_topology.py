@@ -37,13 +37,16 @@ statuses. The last line is the silent-error share over the whole benchmark
 port of Steger's detector, the algorithm of Fiji's Ridge Detection plugin;
 optional, not a dependency: without it the table says "peer not
 installed"), run as a competent user would on the hairpin, J hook and end
-curl classes: on a crop of the frame around the filament (``PEER_CROP_PX``
-beyond the truth's extent, as a user draws a ROI: the port is slow), line
-width 3 px, contrasts from the frame (high: half the line's peak above
-background, low: a fifth), lines shorter than 10 px dropped, position
-correction and line extension on, and the longest line taken as the
-filament, smoothed and resampled as our unrefined traces are
-(``_smooth_resample`` of points 2 px apart). It has no notion of status:
+curl classes: on a square crop of the frame around the filament
+(``PEER_CROP_PX`` beyond the truth's extent, as a user draws a ROI: the
+port is slow, and on non-square images it traces lines across the
+background), converted to 8 bits with the line's peak at 200, line width
+3 px, high / low contrast 100 / 40 (half and a fifth of the peak), lines
+shorter than 10 px dropped, position correction and line extension on; its
+lines are joined end to end where two ends lie within 4 px (it breaks a
+filament into several) and the longest joined line is the filament,
+smoothed and resampled as our unrefined traces are (``_smooth_resample``
+of points 2 px apart). It has no notion of status:
 each frame with a line within ``MATCH_UM`` of the filament counts as
 ``ok``. It runs on the first ``--peer-frames`` frames of each of those
 classes (a subset, it is slow); its speed is given per frame as a ratio to
@@ -279,25 +282,33 @@ def run_peer(row: dict, params: RenderParams, n_frames: int) -> dict:
         rc = coords.um_to_px(curve_um, PIXEL_SIZE_UM, ny)
         r0, c0 = (np.floor(rc.min(axis=0)) - PEER_CROP_PX).astype(int).clip(0)
         r1, c1 = (np.ceil(rc.max(axis=0)) + PEER_CROP_PX + 1).astype(int)
-        crop = img[r0:r1, c0:c1]
-        peak = float(np.percentile(crop, 99.5) - np.median(crop))
+        # a square crop: the port traces nonsense (lines across the
+        # background) on non-square images
+        side = min(max(r1 - r0, c1 - c0), img.shape[0] - r0, img.shape[1] - c0)
+        crop = img[r0:r0 + side, c0:c0 + side]
+        background = float(np.median(crop))
+        peak = float(np.percentile(crop, 99.5) - background)
+        # 8 bits, the line's peak at 200, as a Fiji user converts (on the
+        # float frame the thresholds let noise lines through)
+        crop8 = np.clip((crop - background) / max(peak, 1e-9) * 200.0, 0, 255).astype(np.uint8)
         config = {"path_to_file": "", "mandatory_parameters": {
             "Maximum_Line_Length": 0, "Minimum_Line_Length": 10, "Darkline": "LIGHT", "Overlap_resolution": "NONE"},
-            "optional_parameters": {"Line_width": 3.0, "High_contrast": 0.5 * peak, "Low_contrast": 0.2 * peak},
+            "optional_parameters": {"Line_width": 3.0, "High_contrast": 100.0, "Low_contrast": 40.0},
             "further_options": {"Correct_position": True, "Estimate_width": True, "doExtendLine": True,
                                 "Show_junction_points": False, "Show_IDs": False, "Display_results": False,
                                 "Preview": False, "save_on_disk": False}}
         started = time.perf_counter()
         reset_counter()
         with contextlib.redirect_stdout(io.StringIO()):
-            lines = LineDetector(params=config).detectLines(crop - np.median(crop))
+            lines = LineDetector(params=config).detectLines(crop8)
         seconds += time.perf_counter() - started
-        best = max(lines, key=lambda ln: ln.estimateLength(), default=None)
-        if best is None or best.num < 4:
+        pieces = [np.column_stack([np.asarray(ln.row, float) + r0, np.asarray(ln.col, float) + c0])
+                  for ln in lines if ln.num >= 2]
+        joined = _join_lines(pieces, 4.0)
+        if not joined:
             found.append(False)
             continue
-        pts_rc = np.column_stack([np.asarray(best.row, float) + r0, np.asarray(best.col, float) + c0])
-        pts_rc = _smooth_resample(_uniform(pts_rc, 2.0), 1.0)
+        pts_rc = _smooth_resample(_uniform(max(joined, key=contour_length), 2.0), 1.0)
         pts_um = coords.px_to_um(pts_rc, PIXEL_SIZE_UM, ny)
         if _mean_distance(pts_um[:: max(1, len(pts_um) // 80)], curve_um) >= MATCH_UM:
             found.append(False)
@@ -317,13 +328,33 @@ def run_peer(row: dict, params: RenderParams, n_frames: int) -> dict:
             "speed_ratio": (seconds / max(n, 1)) / row["seconds_per_frame"]}
 
 
+def _join_lines(pieces: list, max_gap_px: float) -> list:
+    """Polylines joined end to end where two ends lie within ``max_gap_px`` (nearest first), as a user links them."""
+    pieces = [p for p in pieces if len(p) >= 2]
+    while True:
+        best = None
+        for i, a in enumerate(pieces):
+            for j in range(i + 1, len(pieces)):
+                b = pieces[j]
+                for ea, eb in ((0, 0), (0, -1), (-1, 0), (-1, -1)):
+                    d = float(np.hypot(*(a[ea] - b[eb])))
+                    if d <= max_gap_px and (best is None or d < best[0]):
+                        best = (d, i, j, ea, eb)
+        if best is None:
+            return pieces
+        _, i, j, ea, eb = best
+        a = pieces[i] if ea == -1 else pieces[i][::-1]
+        b = pieces[j] if eb == 0 else pieces[j][::-1]
+        pieces = [p for k, p in enumerate(pieces) if k not in (i, j)] + [np.vstack([a, b])]
+
+
 def print_peer(rows: list, n_frames: int) -> None:
-    print(f"\npeer: ridge-detection (PyPI), first {n_frames} frames per class, longest line, no status")
+    print(f"\npeer: ridge-detection (PyPI), first {n_frames} frames per class, longest joined line, no status")
     print(f"{'class':15s} {'n':>3s} {'found %':>7s} {'right %':>7s} {'|dL|/L %':>8s} {'|dE|':>6s} {'score':>6s} "
           f"{'time / ours':>11s}")
     for r in rows:
         print(f"{r['class']:15s} {r['n']:3d} {100 * r['found']:7.0f} {100 * r['right']:7.0f} {100 * r['dL_med']:8.2f} "
-              f"{r['dE_med']:6.2f} {r['score_med']:6.2f} {r['speed_ratio']:10.0f}x")
+              f"{r['dE_med']:6.2f} {r['score_med']:6.2f} {r['speed_ratio']:10.1f}x")
 
 
 def print_table(rows: list) -> None:
