@@ -275,7 +275,7 @@ def run_peer(row: dict, params: RenderParams, n_frames: int) -> dict:
     true_rows = truth.frames.set_index(["frame", "filament"])
     true_curves = _curves(truth.centerlines)
     ny = movie.shape[-2]
-    found, dl, de, score, seconds = [], [], [], [], 0.0
+    found, dl, de, score, seconds, crashes = [], [], [], [], 0.0, 0
     for frame in range(min(n_frames, len(movie))):
         img = movie[frame]
         curve_um = true_curves[(frame, 0)]
@@ -299,8 +299,11 @@ def run_peer(row: dict, params: RenderParams, n_frames: int) -> dict:
                                 "Preview": False, "save_on_disk": False}}
         started = time.perf_counter()
         reset_counter()
-        with contextlib.redirect_stdout(io.StringIO()):
-            lines = LineDetector(params=config).detectLines(crop8)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                lines = LineDetector(params=config).detectLines(crop8)
+        except IndexError:  # the port's pruneContours indexes an empty junction list
+            lines, crashes = [], crashes + 1
         seconds += time.perf_counter() - started
         pieces = [np.column_stack([np.asarray(ln.row, float) + r0, np.asarray(ln.col, float) + c0])
                   for ln in lines if ln.num >= 2]
@@ -325,7 +328,7 @@ def run_peer(row: dict, params: RenderParams, n_frames: int) -> dict:
             if n else np.nan,
             "dL_med": float(np.median(dl)) if dl else np.nan, "dE_med": float(np.median(de)) if de else np.nan,
             "score_med": float(np.median(score)) if score else np.nan,
-            "speed_ratio": (seconds / max(n, 1)) / row["seconds_per_frame"]}
+            "speed_ratio": (seconds / max(n, 1)) / row["seconds_per_frame"], "crashes": crashes}
 
 
 def _join_lines(pieces: list, max_gap_px: float) -> list:
@@ -351,10 +354,10 @@ def _join_lines(pieces: list, max_gap_px: float) -> list:
 def print_peer(rows: list, n_frames: int) -> None:
     print(f"\npeer: ridge-detection (PyPI), first {n_frames} frames per class, longest joined line, no status")
     print(f"{'class':15s} {'n':>3s} {'found %':>7s} {'right %':>7s} {'|dL|/L %':>8s} {'|dE|':>6s} {'score':>6s} "
-          f"{'time / ours':>11s}")
+          f"{'time / ours':>11s} {'crashed':>7s}")
     for r in rows:
         print(f"{r['class']:15s} {r['n']:3d} {100 * r['found']:7.0f} {100 * r['right']:7.0f} {100 * r['dL_med']:8.2f} "
-              f"{r['dE_med']:6.2f} {r['score_med']:6.2f} {r['speed_ratio']:10.1f}x")
+              f"{r['dE_med']:6.2f} {r['score_med']:6.2f} {r['speed_ratio']:10.1f}x {r['crashes']:7d}")
 
 
 def print_table(rows: list) -> None:
