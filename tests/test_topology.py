@@ -57,9 +57,9 @@ def results(tmp_path_factory):
     return _run(N_FRAMES, tmp_path_factory.mktemp("topology"))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13: short hooks traced by the fold tracer with E 20-35 off are "
-                                       "still ok in about 1 frame in 20-50 at 6-8 frames per class (here 2 of "
-                                       "the ok rows: a 0.6 um hairpin and a J hook)")
+@pytest.mark.xfail(strict=True, reason="issue 13: the fold tracer's traces of short hooks still come out ok with "
+                                       "E 10-12 high (score 1.1-1.8) in about 1 of 20-100 of its ok rows (here 1 "
+                                       "of 70 ok rows, a 0.6 um hairpin; 4 of 724 over five runs)")
 def test_no_silent_errors(results):
     n_ok = sum(r["n_ok_rows"] for r in results.values())
     n_silent = sum(r["n_silent"] for r in results.values())
