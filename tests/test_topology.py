@@ -241,3 +241,26 @@ def test_windowed_curvature_reads_a_fold_radius():
                         np.column_stack([np.arange(0.0, 10.0) * np.cos(np.radians(30)),
                                          np.arange(0.0, 10.0) * np.sin(np.radians(30))])])
     assert windowed_curvature(corner, 3.0) * 1.6 > 1.0
+
+
+def test_end_hooks_are_found_and_curls_are_not():
+    # A free end carries no bending moment: a trace bending more sharply at
+    # its last 2 sigma + 1 px than just inside is a fit's artefact (seen:
+    # 3 px hooks, E 30-40 high). At a 1.3 px PSF: a straight 60 px trace
+    # whose last 3 px turn by 60 deg hooks at one end; the same with both
+    # ends hooked counts 2; an end curling at a constant radius of 3.3 px
+    # (0.34 um, tighter than 1 / (4 sigma) even at the coarse sampling of
+    # the end window: only the rise of the curvature tells it from a hook)
+    # and a straight trace do not hook.
+    from actintrack.centerline.folds import end_hooks
+
+    body = np.column_stack([np.zeros(61), np.arange(0.0, 61.0)])
+    turn = np.radians(60.0)
+    hook = body[-1] + np.arange(1.0, 4.0)[:, None] * np.array([np.sin(turn), np.cos(turn)])
+    assert end_hooks(np.vstack([body, hook]), 1.3) == 1
+    assert end_hooks(np.vstack([(-(hook - body[-1]) + body[0])[::-1], body, hook]), 1.3) == 2
+    r = 3.3
+    phi = np.arange(1.0, 18.0) / r
+    curl = np.column_stack([r - r * np.cos(phi), 60.0 + r * np.sin(phi)])
+    assert end_hooks(np.vstack([body, curl]), 1.3) == 0
+    assert end_hooks(body, 1.3) == 0

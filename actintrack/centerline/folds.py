@@ -634,8 +634,9 @@ def end_hooks(points: np.ndarray, psf_sigma: float) -> int:
     count = 0
     for seq in (pts, pts[::-1]):
         ss = arclength(seq)
-        tip = seq[ss <= end_px + 1e-9]
-        inner = seq[(ss >= end_px) & (ss <= 4.0 * end_px)]
+        n_tip = int(np.count_nonzero(ss <= end_px + 1e-9))
+        tip = seq[:n_tip + 1]  # up to the first point beyond: the turn at the window's edge counts
+        inner = seq[n_tip:][ss[n_tip:] <= 4.0 * end_px]
         if len(tip) < 3 or len(inner) < 3:
             continue
         k_tip = _mean_curvature(tip)
