@@ -238,6 +238,12 @@ def _trace_merged_strands(signal, refused: tuple, mask_crop, offset_rc, noise_si
     if points is None:
         diag.update(info)
         return refused
+    if contour_length(points) < params.fold_min_skeleton_fraction * skeleton_length:
+        # The mask merges strands, so the skeleton under-counts the filament;
+        # a trace shorter than the skeleton leaves part of the object out
+        # (mt_wavy_noisy frame 5: half of an "e" loop, 38 px of a 96 px skeleton).
+        diag.update(info, fold_refused="shorter than the object's skeleton")
+        return refused
     judged = judge_trace(signal, points, info, [], skeleton_length, fold_diag, noise_sigma, params, offset_rc,
                          mask_crop, ends_from_model=True)
     if judged[1] != "ok":

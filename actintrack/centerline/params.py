@@ -212,6 +212,11 @@ class CenterlineParams:
         of a few dozen such means stays below about 1.8; a strand missed,
         claimed where there is none or traced zigzagging between two arms
         leaves several times the variance.
+    fold_min_skeleton_fraction : float
+        A fold trace shorter than this fraction of the object's skeleton
+        path is refused: merged strands make the skeleton shorter than the
+        filament, never longer, so such a trace leaves part of the object
+        out (0.9 allows the skeleton's pruned and rounded ends).
     """
 
     spur_length_px: float = 8.0
@@ -269,6 +274,7 @@ class CenterlineParams:
     fold_min_margin: float = 25.0
     fold_max_end_sd_px: float = 1.0
     fold_max_local_chi2: float = 2.5
+    fold_min_skeleton_fraction: float = 0.9
 
     def __post_init__(self):
         if self.smoothing not in ("sure", "gcv", "none"):
