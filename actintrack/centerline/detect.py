@@ -220,7 +220,7 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
                                   "pruned": graph.pruned}]}
             return trace_path(signal, first, [vertex], graph.pruned, [second], contour_length(first), diag,
                               noise_sigma, params, offset_rc, mask_crop, smoothed_crop, threshold, blur_sigma_px)
-    if result[1] == "self_contact" and params.fold_trace and mask_crop is not None and not other_strands:
+    if result[1] in ("self_contact", "ambiguous") and params.fold_trace and mask_crop is not None and not other_strands:
         # the mask merged strands of the filament: trace them on the raw
         # frame's ridges instead (issue 13)
         result = _trace_merged_strands(signal, result, mask_crop, offset_rc, noise_sigma, params, prior)
