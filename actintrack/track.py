@@ -207,6 +207,7 @@ class Track:
     last_good_points_rc: np.ndarray | None = None
     com_at_last_good_rc: np.ndarray | None = None
     good_lengths: collections.deque = field(default_factory=collections.deque)
+    accepted_lengths: collections.deque = field(default_factory=collections.deque)
     traced_lengths_sum: float = 0.0
     traced_count: int = 0
     com_path: list = field(default_factory=list)  # (frame, row, col) per detected frame
@@ -217,11 +218,18 @@ class Track:
             return float("nan")
         return float(np.median(np.fromiter(self.good_lengths, dtype=float)))
 
-    def length_scatter(self) -> float:
-        """Relative scatter of the recent good lengths (1.4826 MAD / median; NaN if none)."""
-        if not self.good_lengths:
+    def length_scatter(self, min_accepted: int = 1) -> float:
+        """Relative scatter of the recent good lengths (1.4826 MAD / median; NaN if none).
+
+        Taken over the lengths that passed the length check once at least
+        ``min_accepted`` did: the refused ones are wrong paths, and letting
+        them widen the scatter widened the tolerance that should refuse them
+        (an end curl traced 7-9 % long twice in a row passed a 10 % cap).
+        """
+        source = self.accepted_lengths if len(self.accepted_lengths) >= min_accepted else self.good_lengths
+        if not source:
             return float("nan")
-        lengths = np.fromiter(self.good_lengths, dtype=float)
+        lengths = np.fromiter(source, dtype=float)
         median = float(np.median(lengths))
         return 1.482602218505602 * float(np.median(np.abs(lengths - median))) / median if median > 0 else float("nan")
 
@@ -412,7 +420,8 @@ class Tracker:
         track = Track(track_id=self._next_id, first_frame=frame, last_frame=frame,
                       last_com_rc=np.asarray(det.com_rc, dtype=float), last_mask=det.mask,
                       last_bbox=tuple(det.bbox),
-                      good_lengths=collections.deque(maxlen=self.params.length_history_frames))
+                      good_lengths=collections.deque(maxlen=self.params.length_history_frames),
+                      accepted_lengths=collections.deque(maxlen=self.params.length_history_frames))
         self.tracks[track.track_id] = track
         self._next_id += 1
         return track
@@ -437,7 +446,8 @@ class Tracker:
             else:
                 robust = track.robust_length_px()
                 if len(track.good_lengths) >= p.min_length_history:
-                    tolerance = min(max(p.length_tolerance, p.length_sigmas * track.length_scatter()),
+                    tolerance = min(max(p.length_tolerance,
+                                        p.length_sigmas * track.length_scatter(p.min_length_history)),
                                     p.max_length_tolerance)
                     if abs(length - robust) > tolerance * robust:
                         status = "length_mismatch"
@@ -446,6 +456,8 @@ class Tracker:
                 # wrong lengths, and a track whose first frames were wrong
                 # (a fold the skeleton merged) comes right once most are right.
                 track.good_lengths.append(length)
+                if status == "ok":
+                    track.accepted_lengths.append(length)
         own = not shared or status == "ok"
         com = np.asarray(det.com_rc, dtype=float)
         if shared and status == "ok":

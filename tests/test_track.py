@@ -320,3 +320,15 @@ def test_crossing_partners_of_one_object_keep_their_own_tracks():
     for frame, com in expected_short.items():
         assert by[(frame, long_id)].status == "ok" and by[(frame, short_id)].status == "ok"
         assert by[(frame, long_id)].com_rc == (50.0, 50.0) and by[(frame, short_id)].com_rc == com
+
+
+def test_refused_lengths_do_not_widen_the_tolerance():
+    # Five good frames of a 40 px rod (scatter about 0.7 %), then five traces
+    # 7.5-9.5 % long (a wrong path: all refused), then one 10 % long. The
+    # refused lengths enter the history (its median may follow a majority),
+    # but not the scatter: counted there, they made 4 sigma exceed the 10 %
+    # cap, and the last wrong trace passed (an end curl in
+    # bench_topology.py, seed 5, frames 10-11: 7-9 % long and ok).
+    lengths = [40.0, 40.4, 39.6, 40.2, 39.8, 43.0, 43.8, 43.0, 43.8, 43.4, 44.0]
+    _, obs = run_tracker([[rod((50, 50), L)] for L in lengths])
+    assert [o.status for o in obs] == ["ok"] * 5 + ["length_mismatch"] * 6
