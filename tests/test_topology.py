@@ -113,9 +113,10 @@ MET = ["X 60deg", "X 90deg", "< contact"]
 
 
 @pytest.mark.parametrize("name", NOT_YET + [n for n in TWO_FILAMENTS if n not in MET])
-@pytest.mark.xfail(strict=True, reason="issue 13 part 2: strands the mask merges are not resolved yet; "
-                                       "here X 30 deg is right in 92 %, the T in 100 %, but each keeps "
-                                       "one track id in 83 % (5 of 6 frames)")
+@pytest.mark.xfail(strict=True, reason="issue 13: at these 6 frames the fold-traced hairpins 0.45 / 0.6 um "
+                                       "and the J hook are right in 83 % (5 of 6), the end curl in 50 %; "
+                                       "X 30 deg is right in 92 %, the T in 100 %, but each keeps one "
+                                       "track id in 83 % (5 of 6 frames)")
 def test_unresolved_classes_against_the_targets(results, name):
     r = results[name]
     assert r["right"] >= 0.9
