@@ -100,6 +100,14 @@ def end_to_end(r: np.ndarray) -> float:
     return float(np.hypot(*(r[-1] - r[0])))
 
 
+def mean_nearest_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean distance from the points of ``a`` to the nearest points of ``b`` (same units)."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(np.asarray(b, dtype=float)).query(np.asarray(a, dtype=float))
+    return float(np.mean(d))
+
+
 def center_of_mass(r: np.ndarray) -> np.ndarray:
     """Arclength-weighted centre of mass ``(1/L) int r ds`` of the polyline."""
     r = np.asarray(r, dtype=float)

@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 
 from ..segment import Segmentation, SegmentParams, as_float_image, segment_frame, subtract_images
-from ..shape import arclength, center_of_mass, contour_length, curvature
+from ..shape import arclength, center_of_mass, contour_length, curvature, mean_nearest_distance
 from .graph import prune_graph, skeleton_graph
 from .params import CenterlineParams, Detection, Prior
-from .paths import merge_crossing_overlaps, resolve_path
-from .refine import (_remap, _running_median, _runs, _smooth_resample, _uniform, refine_centerline,
+from .paths import junction_bend_bound, junction_span_px, merge_crossing_overlaps, resolve_path
+from .refine import (_binomial_smooth, _remap, _running_median, _runs, _smooth_resample, _uniform, refine_centerline,
                      smooth_points)
 
 
@@ -313,8 +313,6 @@ def _split_at_corner(path: np.ndarray, params: CenterlineParams):
     of two filaments (the arms of a "<" meet at 20-60 deg: the path turns
     by 120-160 deg).
     """
-    from .refine import _binomial_smooth
-
     pts = np.asarray(path, dtype=float)
     if len(pts) < 9:
         return None
@@ -342,8 +340,6 @@ def _split_at_corner(path: np.ndarray, params: CenterlineParams):
     # junction's span (16 px) is too short to tell straight from curling
     # (without a persistence length the bound does not shrink with the
     # length: a curl's 17 px end passed it), and is no arm of a "<".
-    from .paths import junction_bend_bound, junction_span_px
-
     for arm in (first, second):
         a_s = arclength(arm[::-1])
         body = arm[::-1][a_s >= 10.0]
@@ -912,7 +908,7 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
             c_diag.pop("partners", None)
             if c_points is not None and any(
-                    q is not None and _mean_distance_px(c_points, q) < 2.0 for q, *_ in own):
+                    q is not None and mean_nearest_distance(c_points, q) < 2.0 for q, *_ in own):
                 continue  # the same filament as one traced already
             own.append((c_points, c_status, c_len, c_diag, c_index, c_prior))
             partners.append({"points": c_diag.get("best_guess_rc", c_points)})
@@ -991,14 +987,6 @@ def end_on_line(points: np.ndarray, contact_rc, line: np.ndarray, psf_sigma: flo
         return pts
     cut = seq[: k + 1]
     return (cut[::-1] if flip else cut).copy()
-
-
-def _mean_distance_px(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean distance (px) from the points of ``a`` to the nearest points of ``b``."""
-    from scipy.spatial import cKDTree
-
-    d, _ = cKDTree(np.asarray(b, dtype=float)).query(np.asarray(a, dtype=float))
-    return float(np.mean(d))
 
 
 def _prior_along(path: np.ndarray, priors: list, taken: set, radius: float) -> int | None:

@@ -57,7 +57,7 @@ import cv2
 import numpy as np
 
 from ..ridge import RidgeParams, ridge_points
-from ..shape import arclength, contour_length
+from ..shape import arclength, contour_length, mean_nearest_distance
 from .params import CenterlineParams
 from .refine import _smooth_resample, _tangents_normals, _uniform, smooth_points
 
@@ -490,13 +490,6 @@ def _trim(points: np.ndarray, cut_px: float) -> np.ndarray:
     return points[keep] if keep.sum() >= 3 else points
 
 
-def _mean_distance(a: np.ndarray, b: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
-    d, _ = cKDTree(np.asarray(b, dtype=float)).query(np.asarray(a, dtype=float))
-    return float(np.mean(d))
-
-
 def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma: float,
                params: CenterlineParams, prior_rc: np.ndarray | None = None,
                allowed_crop: np.ndarray | None = None) -> tuple[np.ndarray | None, dict]:
@@ -581,8 +574,8 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     fits.sort(key=lambda f: f["rss"])
     best = fits[0]
     # candidates that converged onto the same curve are one explanation
-    others = [f for f in fits[1:] if _mean_distance(f["points"], best["points"]) > 1.0
-              or _mean_distance(best["points"], f["points"]) > 1.0]
+    others = [f for f in fits[1:] if mean_nearest_distance(f["points"], best["points"]) > 1.0
+              or mean_nearest_distance(best["points"], f["points"]) > 1.0]
     margin = (others[0]["rss"] - best["rss"]) / best["residual_var"] if others else math.inf
     info["fold_candidates"] = len(fits)
     info["fold_margin"] = round(margin, 1) if math.isfinite(margin) else margin
