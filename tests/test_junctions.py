@@ -226,3 +226,81 @@ def test_split_at_corner_takes_straight_arms_only():
 def test_params_round_trip_with_the_new_fields():
     p = CenterlineParams(lp_px=12.5, junction_bend_sigmas=3.0, trace_contact_feet=False)
     assert dataclasses.replace(p).to_dict()["lp_px"] == 12.5
+
+
+def _x30_frames(tmp_path: Path, n_frames: int = 16, seed: int = 0):
+    """The benchmark's ``X 30deg`` movie (``--frames n_frames --seed seed``): frames and true centrelines (um)."""
+    import tifffile
+
+    params = bench_topology.render_params(seed=11 + seed)
+    frames_um = bench_topology.classes(n_frames, image_center_um(params),
+                                       np.random.default_rng(20240613 + seed))["X 30deg"]
+    path = tmp_path / "x30.tif"
+    bench_topology.render_movie(frames_um, params, path, frame_interval_s=0.1)
+    return tifffile.imread(path), frames_um
+
+
+def test_branch_directions_are_read_beyond_a_shallow_crossing_s_merged_band(tmp_path):
+    # X 30 deg, 16 frames, seed 0, frames 4, 11 and 12: the sliding
+    # filament's end lies in the band the mask merges with the other, so the
+    # skeleton is a "Y". Read within the band (3-13 px from the junction),
+    # both branches are bent towards each other: the straight filament's
+    # passage deflected by 13-22 deg and the wrong pairing by 20-28 deg,
+    # margins of 2-12 deg (ambiguous, no trace in a frame without a prior).
+    # Read where the branches have left the band, the margin is the angle
+    # (24-32 deg) and both filaments are traced, right.
+    from actintrack.centerline import detect_filaments
+    from actintrack.shape import contour_length
+
+    movie, truth = _x30_frames(tmp_path)
+    for k in (4, 11, 12):
+        dets = detect_filaments(movie[k])
+        assert [d.status for d in dets] == ["ok", "ok"], (k, [d.diagnostics for d in dets])
+        assert dets[0].diagnostics["junction_margins_deg"][0] >= CenterlineParams().min_pairing_margin_deg
+        lengths = sorted(contour_length(d.points_rc) * bench_topology.PIXEL_SIZE_UM for d in dets)
+        assert lengths == pytest.approx([6.0, 9.0], rel=0.03), (k, lengths)
+
+
+def test_a_foot_in_a_shallow_crossing_s_band_ends_where_its_own_light_ends(tmp_path):
+    # X 30 deg, 16 frames, seed 0, frames 2 and 13: the 6 um filament ends
+    # 0.33 um short of the 9 um one's line, inside the band the mask merges
+    # (a foot of the skeleton's "Y"). Its end fit read the other's light as
+    # its own and ran on to the other's line: ok 6.63-6.64 um (11 % long)
+    # in a frame without a prior. Traced on what the other's light model
+    # leaves, it ends at its own end.
+    from actintrack.centerline import detect_filaments
+    from actintrack.shape import contour_length
+
+    movie, _ = _x30_frames(tmp_path)
+    for k in (2, 13):
+        dets = detect_filaments(movie[k])
+        assert [d.status for d in dets] == ["ok", "ok"], k
+        foot = dets[1]
+        assert contour_length(foot.points_rc) * bench_topology.PIXEL_SIZE_UM == pytest.approx(6.0, rel=0.03), k
+        assert foot.diagnostics.get("explained_away"), foot.diagnostics
+
+
+def test_a_shallow_crossing_keeps_both_filaments_through_it(tmp_path):
+    # X 30 deg, 16 frames, seed 0 (the issue's targets): each filament ok
+    # and right in at least 90 % of the frames under one track id, no
+    # silent error (before: 66 %, one id 44 %). Frames 5 and 10 need the
+    # prior too: the sliding filament overhangs the other by 1.3 um, a stub
+    # the skeleton prunes, whose light refused the other filament's trace
+    # (an unexplained ridge) until the foot, known from earlier frames and
+    # traced on what the other's light model leaves, explains it; in frame 5
+    # the "Y"'s margin (17 deg) is short of the 20 deg a foot needs, and the
+    # priors of both filaments say the trail passes the junction and the
+    # foot is a filament of its own.
+    r = _run("X 30deg", 16, 0, tmp_path)
+    assert r["right"] >= 0.9 and r["one_id"] >= 0.9 and r["n_silent"] == 0, r
+    scored, _ = bench_topology.compare(*_process(r["movie"], tmp_path), r["truth"])
+    for k in (5, 10):
+        right = scored[(scored["frame"] == k) & ~scored["silent"]]
+        assert sorted(right["true_filament"]) == [0, 1], (k, scored[scored["frame"] == k])
+
+
+def _process(movie: Path, tmp_path: Path):
+    from actintrack.process import process_movie
+
+    result = process_movie(movie, out=tmp_path / "again", quiet=True, overlay=False)
+    return result.frames, result.centerlines

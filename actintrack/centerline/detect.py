@@ -488,6 +488,7 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
         diag["unexplained_ridge_px"] = round(unexplained, 1)
         if unexplained > params.max_unexplained_ridge_px:
             diag["best_guess_rc"] = points
+            diag["refused_for"] = "unexplained_ridge"
             return None, "self_contact" if beside else "ambiguous", float(skeleton_length), diag
     dark = dark_stretch(signal, points, rinfo.get("amplitude", float("nan")),
                         rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
@@ -863,6 +864,10 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
         partners = diag.pop("partners", [])
         own = [(points, status, skel_len, diag, match[0] if match else None, prior)]
         taken = {match[0]} if match else set()
+        # a foot only the trail's prior vouches for is a filament of its own
+        # only where it is known as one (a prior of its own runs along it)
+        partners = [spec for spec in partners if not spec.get("needs_prior") or _prior_along(
+            spec["points"], priors or [], taken, params.prior_match_radius_px) is not None]
         for spec in partners:
             # each crossing partner: its own trace, judged by the same rules,
             # with the prior that runs along it (not the one the object's
@@ -876,12 +881,40 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
             # refined centrelines (the skeleton's edges stop short of the
             # junction)
             traced = [q if q is not None else d.get("best_guess_rc") for q, _, _, d, _, _ in own]
+            p_signal = signal
+            # the filament the foot ends on: its trace, or its best guess
+            # where only light it did not claim refused it (that light may
+            # be the foot's own end, beyond the junction)
+            main_line = own[0][0] if own[0][0] is not None else (
+                own[0][3].get("best_guess_rc") if own[0][3].get("refused_for") == "unexplained_ridge" else None)
+            if "contact_rc" in spec and main_line is not None:
+                # A foot ending on (or in the band of) a filament traced
+                # already: its end fit would read that filament's light as
+                # its own continuation (at 30 deg the two lines stay within
+                # the PSF for ~1 um, and the end ran on to the other's line
+                # wherever it truly ended). It is traced on what that
+                # filament's light model leaves, so that its end is where
+                # its own light ends: before the line, on it, or beyond it.
+                p_signal = explain_away(signal, main_line, own[0][3].get("amplitude", float("nan")),
+                                        own[0][3].get("psf_sigma_px", float("nan")), spec["points"])
+                if p_signal is not signal:
+                    p_diag["explained_away"] = True
             p_points, p_status, p_len, p_diag = trace_path(
-                signal, spec["points"], spec["crossing_nodes"], spec["pruned"],
+                p_signal, spec["points"], spec["crossing_nodes"], spec["pruned"],
                 spec["other_strands_rc"] + [q for q in traced if q is not None],
                 contour_length(spec["points"]), p_diag, segmentation.noise_sigma, params, (r0, c0),
                 mask_crop=mask, smoothed_crop=segmentation.smoothed[r0:r1, c0:c1],
                 threshold=segmentation.threshold, blur_sigma_px=segment_params.blur_sigma_px)
+            if ("contact_rc" in spec and p_points is not None and own[0][0] is None and p_index is not None
+                    and main_line is not None):
+                # The foot is a filament known from earlier frames, and
+                # traced right on its own light; the light that refused the
+                # filament it ends on may be this foot's end beyond the
+                # junction (an overhang of a shallow crossing that the
+                # skeleton pruned as a spur): that filament is judged again
+                # with the foot's centreline as another's strand.
+                own[0] = _judge_again(signal, own[0], [spec["points"], p_points], segmentation.noise_sigma,
+                                      params, (r0, c0), mask)
             if "contact_rc" in spec and p_points is not None:
                 p_diag["contact_end"] = True
                 if own[0][0] is None:
@@ -890,7 +923,9 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                     # the "foot" may be its own end touching its body (an
                     # "R", mt_wavy_noisy frame 32): not a filament of its own.
                     p_diag["best_guess_rc"], p_points, p_status = p_points, None, "ambiguous"
-                else:
+                elif not p_diag.get("explained_away"):
+                    # (a foot traced on what the other's light model leaves
+                    # ends where its own light ends: nothing to cut)
                     p_points = end_on_line(p_points, spec["contact_rc"], own[0][0],
                                            p_diag.get("psf_sigma_px", params.psf_sigma_px or 1.5), p_diag)
             own.append((p_points, p_status, p_len, p_diag, p_index, p_prior))
@@ -942,6 +977,66 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
                 touches_border=touches_k, prior_index=prior_index, diagnostics=diag))
     return detections
+
+
+def _judge_again(signal, entry: tuple, strands: list, noise_sigma: float, params: CenterlineParams, offset_rc,
+                 mask_crop) -> tuple:
+    """An object's filament refused for an unexplained ridge, judged again with more strands explained.
+
+    ``entry`` is ``(points, status, skeleton_length, diag, prior_index,
+    prior)`` as :func:`detect_filaments` collects them; its best guess is
+    judged by :func:`judge_trace` with ``strands`` (px point lists) as other
+    filaments' light, and checked against its prior's length as any trace.
+    Returns the entry, changed only where the trace is ``ok`` now.
+    """
+    _, status, skel_len, diag, prior_index, prior = entry
+    guess = diag.get("best_guess_rc")
+    if guess is None:
+        return entry
+    trial = {k: v for k, v in diag.items() if k not in ("best_guess_rc", "refused_for")}
+    points, new_status, _, trial = judge_trace(signal, guess, diag, strands, skel_len, trial, noise_sigma, params,
+                                               offset_rc, mask_crop)
+    if new_status != "ok" or points is None:
+        return entry
+    if prior is not None:
+        points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
+        rel = (contour_length(points) - prior.length_px) / prior.length_px
+        trial["length_vs_prior"] = round(rel, 4)
+        if abs(rel) > params.length_tolerance:
+            return entry
+    trial["judged_with_partner"] = True
+    return points, "ok", skel_len, trial, prior_index, prior
+
+
+def explain_away(signal: np.ndarray, line: np.ndarray, amplitude: float, psf_sigma: float, around: np.ndarray,
+                 pad_px: float = 20.0) -> np.ndarray:
+    """The signal less a traced filament's light model, near a path.
+
+    The model of a line of fitted ``amplitude`` and PSF ``psf_sigma`` along
+    the centreline ``line`` (px) is ``A exp(-d^2 / 2 sigma^2)``, ``d`` the
+    distance to the centreline (the profile fits' model,
+    :func:`actintrack.centerline.refine._gaussian_fits`). It is taken off a
+    copy of ``signal`` in the box of ``around`` (px points) padded by
+    ``pad_px``; the rest of the frame is left as it is. Returns ``signal``
+    itself when the amplitude or the PSF is not known.
+    """
+    from scipy.spatial import cKDTree
+
+    if not (math.isfinite(amplitude) and amplitude > 0 and math.isfinite(psf_sigma) and psf_sigma > 0):
+        return signal
+    ny, nx = signal.shape
+    pts = np.asarray(around, dtype=float)
+    r0, c0 = (np.floor(pts.min(axis=0) - pad_px)).astype(int).clip(0)
+    r1 = int(min(ny, math.ceil(pts[:, 0].max() + pad_px) + 1))
+    c1 = int(min(nx, math.ceil(pts[:, 1].max() + pad_px) + 1))
+    if r1 <= r0 or c1 <= c0:
+        return signal
+    rr, cc = np.mgrid[r0:r1, c0:c1]
+    dense = _uniform(np.asarray(line, dtype=float), 0.25, min_points=2)
+    d, _ = cKDTree(dense).query(np.column_stack([rr.ravel(), cc.ravel()]))
+    out = np.array(signal, dtype=np.float32, copy=True)
+    out[r0:r1, c0:c1] -= (amplitude * np.exp(-0.5 * (d / psf_sigma) ** 2)).reshape(rr.shape).astype(np.float32)
+    return out
 
 
 def end_on_line(points: np.ndarray, contact_rc, line: np.ndarray, psf_sigma: float, diag: dict | None = None,

@@ -46,12 +46,57 @@ def _edge_ends_at(graph: SkeletonGraph, node: int) -> list:
 _NEAR_PX, _CHORD_PX = 3.0, 10.0
 
 
-def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
-    """Direction in which edge ``k`` leaves its node at ``end`` (see ``_NEAR_PX``)."""
+#: Two branches leaving one junction lie in one merged band of the mask
+#: until their centres are about the band's full width apart (8 px: twice
+#: the half width of a line of PSF sigma 1.3 px blurred by 1 px at a few
+#: times the threshold); inside it their skeletons are pulled towards each
+#: other (px).
+_SEPARATE_PX = 8.0
+#: How far beyond the near point (px) a merged band is followed.
+_BAND_PX = 20.0
+
+
+def _near_px(graph: SkeletonGraph, k: int, end: int) -> float:
+    """Arclength (px) from the node at which edge ``k``'s direction chord starts.
+
+    ``_NEAR_PX`` plus the node's radius, or, where the branch runs inside
+    the same merged band as another branch of the node beyond that (a
+    shallow crossing: at 30 deg the two lines stay within ``_SEPARATE_PX``
+    of each other for 16 px), the first point (within ``_BAND_PX``) at
+    which it is ``_SEPARATE_PX`` from every other branch of the node: the skeleton
+    inside the band runs between the two lines, and a chord there reads
+    both branches bent towards each other (at 30 deg a straight filament's
+    passage read 13-22 deg of deflection and the wrong pairing 22-28 deg,
+    margins of 2-12 deg, issue 13). A branch too short to leave the band
+    by a whole chord keeps the near chord.
+    """
     e = graph.edges[k]
     pts = e.points if end == 0 else e.points[::-1]
     node = e.a if end == 0 else e.b
     near = _NEAR_PX + graph.radius.get(node, 0.0)
+    others = [graph.edges[j].points for j, _ in _edge_ends_at(graph, node) if j != k]
+    s = arclength(pts)
+    if not others or s[-1] < near + _CHORD_PX:
+        return near
+    other = np.vstack(others)
+    # the band is looked for over _BAND_PX beyond the near point (a longer
+    # one is strands running side by side, not a crossing: the near chord)
+    reach = (s >= near) & (s <= min(near + _BAND_PX, s[-1] - _CHORD_PX))
+    if not reach.any():
+        return near
+    head = pts[reach]
+    d = np.sqrt(((head[:, None, :] - other[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+    if d[0] >= _SEPARATE_PX:
+        return near
+    free = np.flatnonzero(d >= _SEPARATE_PX)
+    return float(s[reach][free[0]]) if len(free) else near
+
+
+def _outward(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
+    """Direction in which edge ``k`` leaves its node at ``end`` (see :func:`_near_px`)."""
+    e = graph.edges[k]
+    pts = e.points if end == 0 else e.points[::-1]
+    near = _near_px(graph, k, end)
     return _end_direction(pts, near=near, far=near + _CHORD_PX)
 
 
@@ -59,9 +104,8 @@ def _outward_point(graph: SkeletonGraph, k: int, end: int) -> np.ndarray:
     """Where :func:`_outward` measures edge ``k``'s direction: the middle of its chord (px)."""
     e = graph.edges[k]
     pts = e.points if end == 0 else e.points[::-1]
-    node = e.a if end == 0 else e.b
     s = arclength(pts)
-    at = min(_NEAR_PX + graph.radius.get(node, 0.0) + 0.5 * _CHORD_PX, s[-1])
+    at = min(_near_px(graph, k, end) + 0.5 * _CHORD_PX, s[-1])
     return np.array([np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])])
 
 
@@ -451,7 +495,9 @@ def resolve_path(graph: SkeletonGraph, params: CenterlineParams, prior: Prior | 
                           and info["prior_cost_margin"] >= params.min_prior_cost_margin,
                           end_explained=explained_end)
     if choice.points is not None:
-        partners = _crossing_partners(graph, main, strands, margins, params)
+        partners = _crossing_partners(graph, main, strands, margins, params,
+                                      prior_resolved=prior is not None and info.get("prior_cost_margin") is not None
+                                      and info["prior_cost_margin"] >= params.min_prior_cost_margin)
         if partners:
             choice.info["partners"] = partners
     return choice
@@ -533,7 +579,7 @@ def _ends_meeting(graph: SkeletonGraph, params: CenterlineParams, margins: dict,
 
 
 def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margins: dict,
-                       params: CenterlineParams) -> list:
+                       params: CenterlineParams, prior_resolved: bool = False) -> list:
     """Strands of other filaments crossing the chosen trail: each its own filament.
 
     A strand qualifies when it shares no edge with the trail, runs from tip
@@ -552,6 +598,13 @@ def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margi
     refined centreline on the trail's). The trail passes the junction, so
     the foot cannot be the trail's own end touching its body (that trail
     would end at the junction, and is judged by :func:`_judge_trail`).
+    Where the junction's margin is short of that but the trail was chosen
+    by its prior (``prior_resolved``: the previous frame's centreline says
+    the trail passes the junction, so the strand cannot continue into it),
+    the foot is returned with ``needs_prior``: it is a filament of its own
+    only where a prior of its own runs along it (a shallow crossing, 30 deg,
+    whose partner ends in the merged band: the pairing margin scatters
+    about the 20 deg it needs, 17 deg at bench_topology 16/0 frame 5).
 
     Returns a list of dicts: ``points`` (skeleton path, px), ``crossing_nodes``
     (junctions it passes or ends on), ``other_strands_rc`` (every edge it does
@@ -567,13 +620,17 @@ def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margi
         if strand.closed or not strand.steps or any(k in used for k, _ in strand.steps):
             continue
         kinds = (graph.kinds[strand.nodes[0]], graph.kinds[strand.nodes[-1]])
-        contact = None
+        contact, needs_prior = None, False
         if kinds != ("tip", "tip"):
             if sorted(kinds) != ["junction", "tip"] or not params.trace_contact_feet:
                 continue
             end_node = strand.nodes[-1] if kinds[1] == "junction" else strand.nodes[0]
-            if end_node not in passed or margins.get(end_node, math.inf) < min_margin:
+            if end_node not in passed:
                 continue
+            if margins.get(end_node, math.inf) < min_margin:
+                if not prior_resolved:
+                    continue
+                needs_prior = True
             contact = end_node
         inner = [n for n in strand.nodes[1:-1] if graph.kinds[n] == "junction"]
         if contact is None and (not inner or not any(n in main_nodes for n in inner)):
@@ -589,6 +646,8 @@ def _crossing_partners(graph: SkeletonGraph, main: _Strand, strands: list, margi
                 "other_strands_rc": [graph.edges[k].points for k in range(len(graph.edges)) if k not in own]}
         if contact is not None:
             spec["contact_rc"] = np.asarray(graph.nodes[contact], dtype=float)
+        if needs_prior:
+            spec["needs_prior"] = True
         out.append(spec)
     return out
 
