@@ -228,14 +228,14 @@ def test_params_round_trip_with_the_new_fields():
     assert dataclasses.replace(p).to_dict()["lp_px"] == 12.5
 
 
-def _x30_frames(tmp_path: Path, n_frames: int = 16, seed: int = 0):
-    """The benchmark's ``X 30deg`` movie (``--frames n_frames --seed seed``): frames and true centrelines (um)."""
+def _x30_frames(tmp_path: Path, n_frames: int = 16, seed: int = 0, name: str = "X 30deg"):
+    """A benchmark class's movie (``--frames n_frames --seed seed``): frames and true centrelines (um)."""
     import tifffile
 
     params = bench_topology.render_params(seed=11 + seed)
     frames_um = bench_topology.classes(n_frames, image_center_um(params),
-                                       np.random.default_rng(20240613 + seed))["X 30deg"]
-    path = tmp_path / "x30.tif"
+                                       np.random.default_rng(20240613 + seed))[name]
+    path = tmp_path / "movie.tif"
     bench_topology.render_movie(frames_um, params, path, frame_interval_s=0.1)
     return tifffile.imread(path), frames_um
 
@@ -304,3 +304,40 @@ def _process(movie: Path, tmp_path: Path):
 
     result = process_movie(movie, out=tmp_path / "again", quiet=True, overlay=False)
     return result.frames, result.centerlines
+
+
+def test_an_alpha_loop_s_crossing_keeps_its_near_chords(tmp_path):
+    # Alpha loop, 8 frames, seed 1, frame 0 (no prior): the crossing is a
+    # node of four branches. Read beyond the band as at a "Y", the loop's
+    # branches gave its curvature 8-18 px out, not its direction, and the
+    # pairing went round the loop the wrong way (refused for a corner);
+    # the near chords pair it right: ok, 14.0 um.
+    from actintrack.centerline import detect_filaments
+    from actintrack.shape import contour_length
+
+    movie, _ = _x30_frames(tmp_path, 8, 1, "alpha loop")
+    dets = detect_filaments(movie[0])
+    assert [d.status for d in dets] == ["ok"], dets[0].diagnostics
+    assert contour_length(dets[0].points_rc) * bench_topology.PIXEL_SIZE_UM == pytest.approx(14.0, rel=0.02)
+
+
+def test_a_v_s_foot_traced_on_the_other_s_model_reaches_the_vertex(tmp_path):
+    # "<" contact, 8 frames, seed 1, frame 2: the second arm is a foot
+    # ending at the vertex where the first arm ends too. With a light model
+    # of the first arm that stays at full height to its end point (a
+    # Gaussian of the distance to the centreline), the foot's end light was
+    # taken off with it and the foot came out 10 % short (length_mismatch);
+    # blurred as a line's end (half height at the end point) it is right.
+    r = _run("< contact", 8, 1, tmp_path)
+    assert r["right"] == 1.0 and r["n_silent"] == 0, r
+
+
+def test_the_filament_a_foot_ends_on_is_traced_again_without_the_foot_s_light(tmp_path):
+    # X 30 deg, 8 frames, seed 1, frame 2 (and 12 frames, seed 1, frame 8):
+    # the sliding filament overhangs the other by 0.7-0.9 um inside the
+    # merged band; that light pulled the straight filament's profiles into
+    # a kink, ok with E 1.2-1.4 for a rod (a silent error, there before the
+    # foot was traced). Traced again on what the foot's light model leaves,
+    # it is straight.
+    r = _run("X 30deg", 8, 1, tmp_path)
+    assert r["n_silent"] == 0 and r["right"] >= 0.9, r

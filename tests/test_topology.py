@@ -10,9 +10,10 @@ that is traced must be ``ok`` in at least 90 % of its frames with median
 ``|dL|/L < 2 %`` and median energy score ``< 1``.
 
 The classes the stage does not resolve yet (tight hairpins, hooks and curls
-lying on the body are refused as ``self_contact``; a 30 deg crossing and
-the frames where the partner's end lies on the other filament are refused;
-the second filament of a T or "<" gets no trace of its own) are marked
+lying on the body are refused as ``self_contact``; a 30 deg crossing whose
+partner moves 1 um a frame, as at 6 frames, loses its prior and its foot
+where the "Y"'s margin is short; the second filament of a T or "<" gets no
+trace of its own) are marked
 ``xfail(strict=True)`` against the issue's targets, so they fail loudly
 once they are met. Each rule that closed a silent error has a test below
 that fails without it (the seeds and frame counts where it was seen).

@@ -206,6 +206,11 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
         result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned,
                             other_strands, skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop,
                             smoothed_crop, threshold, blur_sigma_px)
+        if result[1] == "ok" and diag.get("partners"):
+            # what it takes to trace this path again once a foot's light is
+            # known (detect_filaments; dropped before the detection is made)
+            diag["_retrace"] = (choice.points, choice.info.get("crossing_nodes", ()), graph.pruned, other_strands,
+                                skeleton_length)
     if choice.points is not None and len(graph.edges) == 1 and params.contact_stem_px > 0 and (
             (result[1] == "ambiguous" and diag.get("corner"))
             or (result[1] == "self_contact" and _merged_ends_beyond(signal, diag, noise_sigma, params))):
@@ -915,6 +920,17 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 # with the foot's centreline as another's strand.
                 own[0] = _judge_again(signal, own[0], [spec["points"], p_points], segmentation.noise_sigma,
                                       params, (r0, c0), mask)
+            if ("contact_rc" in spec and p_status == "ok" and p_diag.get("explained_away") and own[0][0] is not None
+                    and own[0][3].get("_retrace") is not None):
+                # The foot's end beyond the junction (an overhang the
+                # skeleton pruned, a shallow crossing's end in the band) lay
+                # in the light the filament it ends on was traced on, and
+                # pulled its profiles into a kink (X 30 deg 12/1 frame 8: ok
+                # with E 1.4 for a straight rod). That filament is traced
+                # again on what the foot's light model leaves, by the same
+                # rules.
+                own[0] = _trace_again(signal, own[0], p_points, p_diag, segmentation.noise_sigma, params, (r0, c0),
+                                      mask, segmentation, segment_params)
             if "contact_rc" in spec and p_points is not None:
                 p_diag["contact_end"] = True
                 if own[0][0] is None:
@@ -972,11 +988,49 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                     c = center_of_mass(np.asarray(line, dtype=float))
                     com_k = (float(c[0]), float(c[1]))
                 diag["filaments_in_object"] = len(own)
+            diag.pop("_retrace", None)
             detections.append(Detection(
                 label=lab, points_rc=points, status=status, com_rc=com_k, area_px=area,
                 bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
                 touches_border=touches_k, prior_index=prior_index, diagnostics=diag))
     return detections
+
+
+def _trace_again(signal, entry: tuple, foot: np.ndarray, foot_diag: dict, noise_sigma: float,
+                 params: CenterlineParams, offset_rc, mask_crop, segmentation, segment_params) -> tuple:
+    """An object's filament traced again on the frame less a foot's light model (see :func:`explain_away`).
+
+    ``entry`` as in :func:`_judge_again`; its diagnostics hold the path
+    and strands of its first trace (``_retrace``). The new trace is judged
+    by the same rules and its prior's length; it replaces the first one,
+    whatever its status (it explains the light better).
+    """
+    _, _, _, diag, prior_index, prior = entry
+    path, crossing_nodes, pruned, other_strands, skeleton_length = diag["_retrace"]
+    residual = explain_away(signal, foot, foot_diag.get("amplitude", float("nan")),
+                            foot_diag.get("psf_sigma_px", float("nan")), path)
+    if residual is signal:
+        return entry
+    r0, c0 = offset_rc
+    r1, c1 = r0 + mask_crop.shape[0], c0 + mask_crop.shape[1]
+    keep = {k: v for k, v in diag.items() if k in (
+        "n_junctions", "n_edges", "crossing_overlaps", "junction_margins_deg", "n_candidates",
+        "n_cornered_candidates", "prior_cost", "prior_cost_margin", "trail_vs_prior", "self_crossings",
+        "crossing_nodes", "stem_light_ratio", "prior_overlap", "competing_priors")}
+    keep["traced_again"] = True
+    points, status, skel_len, new_diag = trace_path(
+        residual, path, crossing_nodes, pruned, other_strands + [foot], skeleton_length, keep, noise_sigma, params,
+        offset_rc, mask_crop, segmentation.smoothed[r0:r1, c0:c1], segmentation.threshold,
+        segment_params.blur_sigma_px)
+    if points is not None and prior is not None:
+        points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
+        rel = (contour_length(points) - prior.length_px) / prior.length_px
+        new_diag["length_vs_prior"] = round(rel, 4)
+        if status == "ok" and abs(rel) > params.length_tolerance:
+            new_diag["best_guess_rc"] = points
+            status = "self_contact" if rel < 0 else "ambiguous"
+            points = None
+    return points, status, skel_len, new_diag, prior_index, prior
 
 
 def _judge_again(signal, entry: tuple, strands: list, noise_sigma: float, params: CenterlineParams, offset_rc,
@@ -1012,15 +1066,18 @@ def explain_away(signal: np.ndarray, line: np.ndarray, amplitude: float, psf_sig
                  pad_px: float = 20.0) -> np.ndarray:
     """The signal less a traced filament's light model, near a path.
 
-    The model of a line of fitted ``amplitude`` and PSF ``psf_sigma`` along
-    the centreline ``line`` (px) is ``A exp(-d^2 / 2 sigma^2)``, ``d`` the
-    distance to the centreline (the profile fits' model,
-    :func:`actintrack.centerline.refine._gaussian_fits`). It is taken off a
-    copy of ``signal`` in the box of ``around`` (px points) padded by
-    ``pad_px``; the rest of the frame is left as it is. Returns ``signal``
-    itself when the amplitude or the PSF is not known.
+    The model is the centreline ``line`` (px) blurred by the PSF: a line
+    density of points 0.25 px apart, splatted onto the pixel grid and
+    convolved with a Gaussian of ``psf_sigma``, scaled so that along the
+    line it is the fitted ``amplitude`` across the line's profile
+    (``A exp(-d^2 / 2 sigma^2)``, the profile fits' model,
+    :func:`actintrack.centerline.refine._gaussian_fits`), and at the line's
+    ends it falls to half at the end point as a blurred end does. It is
+    taken off a copy of ``signal`` in the box of ``around`` (px points)
+    padded by ``pad_px``; the rest of the frame is left as it is. Returns
+    ``signal`` itself when the amplitude or the PSF is not known.
     """
-    from scipy.spatial import cKDTree
+    from scipy.ndimage import gaussian_filter
 
     if not (math.isfinite(amplitude) and amplitude > 0 and math.isfinite(psf_sigma) and psf_sigma > 0):
         return signal
@@ -1031,11 +1088,27 @@ def explain_away(signal: np.ndarray, line: np.ndarray, amplitude: float, psf_sig
     c1 = int(min(nx, math.ceil(pts[:, 1].max() + pad_px) + 1))
     if r1 <= r0 or c1 <= c0:
         return signal
-    rr, cc = np.mgrid[r0:r1, c0:c1]
-    dense = _uniform(np.asarray(line, dtype=float), 0.25, min_points=2)
-    d, _ = cKDTree(dense).query(np.column_stack([rr.ravel(), cc.ravel()]))
+    # the model's light within 4 sigma of the box: the line's points that
+    # far outside it add to it too
+    m = int(math.ceil(4.0 * psf_sigma)) + 1
+    h, w = r1 - r0 + 2 * m, c1 - c0 + 2 * m
+    step = 0.25
+    dense = _uniform(np.asarray(line, dtype=float), step, min_points=2)
+    local = dense - (r0 - m, c0 - m)
+    keep = (local[:, 0] >= 0) & (local[:, 0] < h - 1) & (local[:, 1] >= 0) & (local[:, 1] < w - 1)
+    local = local[keep]
+    if not len(local):
+        return signal
+    density = np.zeros((h, w))
+    i, j = np.floor(local[:, 0]).astype(int), np.floor(local[:, 1]).astype(int)
+    fr, fc = local[:, 0] - i, local[:, 1] - j
+    for di, dj, wt in ((0, 0, (1 - fr) * (1 - fc)), (1, 0, fr * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 1, fr * fc)):
+        np.add.at(density, (i + di, j + dj), step * wt)
+    # a line of unit density blurred by a 2D Gaussian peaks at 1 / (sqrt(2 pi) sigma)
+    model = gaussian_filter(density, psf_sigma, mode="constant", truncate=4.0) * (
+        amplitude * math.sqrt(2.0 * math.pi) * psf_sigma)
     out = np.array(signal, dtype=np.float32, copy=True)
-    out[r0:r1, c0:c1] -= (amplitude * np.exp(-0.5 * (d / psf_sigma) ** 2)).reshape(rr.shape).astype(np.float32)
+    out[r0:r1, c0:c1] -= model[m:m + r1 - r0, m:m + c1 - c0].astype(np.float32)
     return out
 
 

@@ -61,8 +61,8 @@ def _near_px(graph: SkeletonGraph, k: int, end: int) -> float:
 
     ``_NEAR_PX`` plus the node's radius, or, where the branch runs inside
     the same merged band as another branch of the node beyond that (a
-    shallow crossing: at 30 deg the two lines stay within ``_SEPARATE_PX``
-    of each other for 16 px), the first point (within ``_BAND_PX``) at
+    node of three branches: at 30 deg the two lines stay within
+    ``_SEPARATE_PX`` of each other for 16 px), the first point (within ``_BAND_PX``) at
     which it is ``_SEPARATE_PX`` from every other branch of the node: the skeleton
     inside the band runs between the two lines, and a chord there reads
     both branches bent towards each other (at 30 deg a straight filament's
@@ -74,9 +74,21 @@ def _near_px(graph: SkeletonGraph, k: int, end: int) -> float:
     pts = e.points if end == 0 else e.points[::-1]
     node = e.a if end == 0 else e.b
     near = _NEAR_PX + graph.radius.get(node, 0.0)
-    others = [graph.edges[j].points for j, _ in _edge_ends_at(graph, node) if j != k]
     s = arclength(pts)
-    if not others or s[-1] < near + _CHORD_PX:
+    if s[-1] < near + _CHORD_PX:
+        return near
+    # Only at a node of three branches: a filament passing and one whose
+    # end lies in the band (a "Y"). Where four meet (a crossing, its
+    # overlap contracted into the node by merge_crossing_overlaps; an alpha
+    # loop's crossing) both filaments part at the node itself, and a chord
+    # further out would read a loop's curvature instead of its direction
+    # (alpha loop, bench_topology 8/1 frame 0: the pairing went round the
+    # loop the wrong way).
+    ends = _edge_ends_at(graph, node)
+    if len(ends) != 3:
+        return near
+    others = [graph.edges[j].points for j, _ in ends if j != k]
+    if not others:
         return near
     other = np.vstack(others)
     # the band is looked for over _BAND_PX beyond the near point (a longer
