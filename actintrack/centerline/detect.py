@@ -857,15 +857,7 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
             diag["prior_overlap"] = round(match[1], 3)
             if match[2]:
                 diag["competing_priors"] = match[2]
-        if points is not None and prior is not None:
-            points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
-            length = contour_length(points)
-            rel = (length - prior.length_px) / prior.length_px
-            diag["length_vs_prior"] = round(rel, 4)
-            if status == "ok" and abs(rel) > params.length_tolerance:
-                diag["best_guess_rc"] = points
-                status = "self_contact" if rel < 0 else "ambiguous"
-                points = None
+        points, status = _against_prior(points, status, diag, prior, params)
         partners = diag.pop("partners", [])
         own = [(points, status, skel_len, diag, match[0] if match else None, prior)]
         taken = {match[0]} if match else set()
@@ -964,14 +956,8 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
             own.append((c_points, c_status, c_len, c_diag, c_index, c_prior))
             partners.append({"points": c_diag.get("best_guess_rc", c_points)})
         for k, (points, status, skel_len, diag, prior_index, prior) in enumerate(own):
-            if k > 0 and points is not None and prior is not None:
-                points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
-                rel = (contour_length(points) - prior.length_px) / prior.length_px
-                diag["length_vs_prior"] = round(rel, 4)
-                if status == "ok" and abs(rel) > params.length_tolerance:
-                    diag["best_guess_rc"] = points
-                    status = "self_contact" if rel < 0 else "ambiguous"
-                    points = None
+            if k > 0:
+                points, status = _against_prior(points, status, diag, prior, params)
             touches_k = touches or bool(diag.get("left_image"))
             if touches_k and status not in ("too_small",):
                 if status in ("ambiguous", "self_contact"):
@@ -994,6 +980,25 @@ def detect_filaments(frame: np.ndarray, segment_params: SegmentParams | None = N
                 bbox=(r0, c0, r1, c1), mask=mask, skeleton_length_px=float(skel_len),
                 touches_border=touches_k, prior_index=prior_index, diagnostics=diag))
     return detections
+
+
+def _against_prior(points, status: str, diag: dict, prior, params: CenterlineParams):
+    """A trace oriented like its prior and checked against the prior's length: (points, status).
+
+    A fitted length off the prior's by more than ``length_tolerance`` is
+    not ``ok``: ``self_contact`` if shorter (the filament folded onto
+    itself), ``ambiguous`` if longer (it merged with something); its trace
+    is kept as ``best_guess_rc``.
+    """
+    if points is None or prior is None:
+        return points, status
+    points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
+    rel = (contour_length(points) - prior.length_px) / prior.length_px
+    diag["length_vs_prior"] = round(rel, 4)
+    if status == "ok" and abs(rel) > params.length_tolerance:
+        diag["best_guess_rc"] = points
+        return None, "self_contact" if rel < 0 else "ambiguous"
+    return points, status
 
 
 def _trace_again(signal, entry: tuple, foot: np.ndarray, foot_diag: dict, noise_sigma: float,
@@ -1022,14 +1027,7 @@ def _trace_again(signal, entry: tuple, foot: np.ndarray, foot_diag: dict, noise_
         residual, path, crossing_nodes, pruned, other_strands + [foot], skeleton_length, keep, noise_sigma, params,
         offset_rc, mask_crop, segmentation.smoothed[r0:r1, c0:c1], segmentation.threshold,
         segment_params.blur_sigma_px)
-    if points is not None and prior is not None:
-        points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
-        rel = (contour_length(points) - prior.length_px) / prior.length_px
-        new_diag["length_vs_prior"] = round(rel, 4)
-        if status == "ok" and abs(rel) > params.length_tolerance:
-            new_diag["best_guess_rc"] = points
-            status = "self_contact" if rel < 0 else "ambiguous"
-            points = None
+    points, status = _against_prior(points, status, new_diag, prior, params)
     return points, status, skel_len, new_diag, prior_index, prior
 
 
@@ -1052,12 +1050,9 @@ def _judge_again(signal, entry: tuple, strands: list, noise_sigma: float, params
                                                offset_rc, mask_crop)
     if new_status != "ok" or points is None:
         return entry
-    if prior is not None:
-        points = _orient_like(points, np.asarray(prior.points_rc, dtype=float))
-        rel = (contour_length(points) - prior.length_px) / prior.length_px
-        trial["length_vs_prior"] = round(rel, 4)
-        if abs(rel) > params.length_tolerance:
-            return entry
+    points, new_status = _against_prior(points, new_status, trial, prior, params)
+    if new_status != "ok":
+        return entry
     trial["judged_with_partner"] = True
     return points, "ok", skel_len, trial, prior_index, prior
 
