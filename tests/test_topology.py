@@ -113,9 +113,16 @@ def test_both_filaments_of_an_x_are_traced(results, name):
 MET = ["X 60deg", "X 90deg", "< contact"]
 
 
-@pytest.mark.parametrize("name", NOT_YET + [n for n in TWO_FILAMENTS if n not in MET])
+#: Fold classes that meet the issue's targets at these 6 frames (not in
+#: every run: the end curl at 16 frames, seed 0 is right in 62 %, the fold
+#: tracer refusing the rest).
+FOLDS_MET = ["end curl"]
+
+
+@pytest.mark.parametrize("name", [n for n in NOT_YET if n not in FOLDS_MET]
+                         + [n for n in TWO_FILAMENTS if n not in MET])
 @pytest.mark.xfail(strict=True, reason="issue 13: at these 6 frames the fold-traced hairpins 0.45 / 0.6 um "
-                                       "and the J hook are right in 83 % (5 of 6), the end curl in 50 %; "
+                                       "and the J hook are right in 83 % (5 of 6); "
                                        "X 30 deg is right in 92 %, the T in 100 %, but each keeps one "
                                        "track id in 83 % (5 of 6 frames)")
 def test_unresolved_classes_against_the_targets(results, name):
@@ -123,6 +130,15 @@ def test_unresolved_classes_against_the_targets(results, name):
     assert r["right"] >= 0.9
     if name in TWO_FILAMENTS:
         assert r["one_id"] >= 0.9
+
+
+@pytest.mark.parametrize("name", FOLDS_MET)
+def test_fold_classes_meet_the_targets_here(results, name):
+    # An end curling onto its body: right in 3 of 6 frames until an end
+    # whose end fit ran on across the body counted as touching it (the
+    # fold tracer then traces it)
+    r = results[name]
+    assert r["right"] >= 0.9 and r["dL_med"] < 0.02 and r["score_med"] < 1.0, r
 
 
 @pytest.mark.parametrize("name", MET)
@@ -180,15 +196,8 @@ def test_a_trace_does_not_run_into_the_background(tmp_path):
     assert r["n_silent"] == 0, r
 
 
-_END_CURL_AFTER_JUNCTIONS = pytest.mark.xfail(
-    strict=True, reason="issue 13: with the junction rules merged (lp bend bound, prior-predicted passages), "
-    "end curls at seed 3 are ok in 5 of 12 frames (10 of 12 with the fold tracer alone): frames 3-5 and 7 "
-    "ambiguous, 8-10 length_mismatch; not yet understood")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["hairpin 0.45um", "hairpin 0.6um", "J hook",
-                                  pytest.param("end curl", marks=_END_CURL_AFTER_JUNCTIONS)])
+@pytest.mark.parametrize("name", ["hairpin 0.45um", "hairpin 0.6um", "J hook", "end curl"])
 def test_merged_strands_are_traced(tmp_path, name):
     # Issue 13: hairpins 0.45-0.6 um, J hooks and end curls make one thick
     # band in the mask and were refused in (nearly) every frame (0 / 2 / 4
@@ -198,7 +207,12 @@ def test_merged_strands_are_traced(tmp_path, name):
     # tracer's branch: 10, 11, 12, 10) with median |dL|/L under 2 % and a
     # median energy score under 1, and no ok row is a silent error. (The
     # issue's 90 % is not met in every run: at 6-8 frames the 0.45 um
-    # hairpin is ok in 38-50 % of frames.)
+    # hairpin is ok in 38-50 % of frames.) The end curl fell to 5 of 12
+    # after the junction rules were merged: its skeleton trace (a '6', the
+    # trail ending on its own junction, explained by the prior) had its end
+    # fit run on across the body, 7-10 % long, and was refused only by
+    # length (never handed to the fold tracer); an end whose last px cross
+    # the body touches it now (12 of 12).
     r = _run(12, tmp_path, [name], seed=3)[name]
     assert r["ok"] >= 9 / 12 and r["dL_med"] < 0.02 and r["score_med"] < 1.0, (name, r)
     assert r["n_silent"] == 0, (name, r)
@@ -289,3 +303,27 @@ def test_end_hooks_are_found_and_curls_are_not():
     curl = np.column_stack([r - r * np.cos(phi), 60.0 + r * np.sin(phi)])
     assert end_hooks(np.vstack([body, curl]), 1.3) == 0
     assert end_hooks(body, 1.3) == 0
+
+
+def test_an_end_fit_run_on_across_its_own_body_touches_it():
+    # An end curling onto its body whose end fit read the body's light as
+    # its own and ran on across it: the end point lies 3 px beyond the body
+    # and its ray points away from it, so the end and the ray alone did not
+    # touch (end curl, 12 frames, seed 3, frames 4, 6, 7 and 9: traced
+    # 7-10 % long, refused only by the track's length check, or not at all
+    # in a frame without a prior). The end's own last 3 sigma + 3 px cross
+    # the body: it touches.
+    from actintrack.centerline.detect import end_touches_body
+
+    body = np.column_stack([np.zeros(81), np.linspace(0.0, 40.0, 81)])
+    radius = 6.0
+    theta = np.linspace(0.0, 1.75 * np.pi, 140)[1:]
+    arc = np.column_stack([radius - radius * np.cos(theta), 40.0 + radius * np.sin(theta)])
+    heading = np.array([-1.0, 1.0]) / np.sqrt(2.0)
+    run_on = arc[-1] + np.arange(0.5, (arc[-1, 0] + 3.0) * np.sqrt(2.0), 0.5)[:, None] * heading
+    curl = np.vstack([body, arc, run_on])
+    assert run_on[-1, 0] < -2.5  # the end lies beyond the body (row 0)
+    assert end_touches_body(curl, 1.3) == 1
+    # the same curl stopping short of the body, 4 px away and pointing past
+    # it, does not touch
+    assert end_touches_body(np.vstack([body, arc[:110]]), 1.3) == 0

@@ -644,7 +644,9 @@ def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
     the end fit's window, see :func:`fit_end`, where the fitted edge's own
     light still is), comes within ``sigma + 1`` px of a part of the
     centreline more than ``4 (sigma + 1)`` px plus the ray's length of
-    arclength away (so not its own neighbourhood). The arms of a hairpin
+    arclength away (so not its own neighbourhood); so does an end whose
+    last ``3 sigma + 3`` px cross the body (the end fit ran on across it).
+    The arms of a hairpin
     lie beside each other, parallel: the ray runs along the other arm, at
     the arm separation, and the end does not touch unless the arms are
     closer than ``sigma + 1`` (0.24 um for a 1.3 px PSF at 0.103 um/px,
@@ -669,6 +671,10 @@ def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
         t = seq[-1] - p_back
         t /= max(math.hypot(t[0], t[1]), 1e-9)
         ray = seq[-1] + np.arange(0.0, ray_len + 1e-9, 0.5)[:, None] * t
+        # and the end's own last ray_len px: an end fit that ran on across
+        # the body ends beyond it, its ray pointing away (end curl, 12/3
+        # frames 4, 6, 7, 9: ok or refused by length, 7-10 % long)
+        ray = np.vstack([seq[sq >= sq[-1] - ray_len], ray])
         d = np.hypot(ray[:, None, 0] - far[None, :, 0], ray[:, None, 1] - far[None, :, 1])
         if d.min() <= reach:
             count += 1
