@@ -205,7 +205,7 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
     else:
         result = trace_path(signal, choice.points, choice.info.get("crossing_nodes", ()), graph.pruned,
                             other_strands, skeleton_length, diag, noise_sigma, params, offset_rc, mask_crop,
-                            smoothed_crop, threshold, blur_sigma_px)
+                            smoothed_crop, threshold, blur_sigma_px, prior=prior)
     if choice.points is not None and len(graph.edges) == 1 and params.contact_stem_px > 0 and (
             (result[1] == "ambiguous" and diag.get("corner"))
             or (result[1] == "self_contact" and _merged_ends_beyond(signal, diag, noise_sigma, params))):
@@ -358,7 +358,7 @@ def _split_at_corner(path: np.ndarray, params: CenterlineParams):
 def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, other_strands: list,
                skeleton_length: float, diag: dict, noise_sigma: float, params: CenterlineParams, offset_rc,
                mask_crop: np.ndarray | None = None, smoothed_crop: np.ndarray | None = None,
-               threshold: float = float("nan"), blur_sigma_px: float = 1.0):
+               threshold: float = float("nan"), blur_sigma_px: float = 1.0, prior: Prior | None = None):
     """Refined centreline of one chosen skeleton path, and the rules it must pass.
 
     Parameters as in :func:`trace_object`, and ``path`` (the skeleton path,
@@ -366,7 +366,9 @@ def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, oth
     pruned branches: (position, length)), ``other_strands`` (skeleton
     pieces whose light is another filament's), ``skeleton_length`` (px) and
     ``diag`` (filled in). The same rules judge the filament the object's
-    graph chose and each crossing partner (:func:`trace_object`).
+    graph chose and each crossing partner (:func:`trace_object`); ``prior``
+    (the known filament the path was chosen for, if any) goes to
+    :func:`judge_trace`.
 
     Returns
     -------
@@ -438,19 +440,22 @@ def trace_path(signal: np.ndarray, path: np.ndarray, crossing_nodes, pruned, oth
         diag["best_guess_rc"] = points
         return None, "self_contact", float(skeleton_length), diag
     return judge_trace(signal, points, rinfo, other_strands, skeleton_length, diag, noise_sigma, params,
-                       offset_rc, mask_crop)
+                       offset_rc, mask_crop, prior=prior)
 
 
 def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_strands: list,
                 skeleton_length: float, diag: dict, noise_sigma: float, params: CenterlineParams, offset_rc,
-                mask_crop: np.ndarray | None = None, ends_from_model: bool = False):
+                mask_crop: np.ndarray | None = None, ends_from_model: bool = False, prior: Prior | None = None):
     """The rules a refined centreline must pass to be ``ok`` (see :func:`trace_path`).
 
     ``rinfo`` holds the refinement's ``psf_sigma_px``, ``amplitude`` and
     ``snr``. ``ends_from_model``: the ends were placed by a model of the
     whole object's light (:mod:`actintrack.centerline.folds`), which holds
     the body's light beside an end too, so an end lying on the body does
-    not make its length unmeasured.
+    not make its length unmeasured. ``prior``: the known filament the trace
+    was chosen for; a trace that is that filament (:func:`_is_prior_filament`)
+    cannot be two filaments meeting in a "<", so light beyond its bends does
+    not refuse it.
 
     Returns
     -------
@@ -497,8 +502,16 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
         # a hook it did not follow into the background)
         diag["best_guess_rc"] = points
         return None, "ambiguous", float(skeleton_length), diag
-    beyond = light_beyond_bends(signal, points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
     amplitude = rinfo.get("amplitude", float("nan"))
+    # The light of the trace's own other parts is taken off only for a
+    # trace of the skeleton graph, whose passages through its junctions
+    # the pairing (or the prior) decided: a loop's crossing there is
+    # resolved. The fold tracer orders ridge chains by their fit alone,
+    # which cannot tell two strands crossing from two touching (a kiss):
+    # light beside its bends stays counted (mt_wavy_noisy frame 0, an "e"
+    # traced as an "l" touching itself).
+    beyond = light_beyond_bends(signal, points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5),
+                                float("nan") if ends_from_model else amplitude)
     if math.isfinite(beyond) and math.isfinite(amplitude) and amplitude > 0:
         diag["light_beyond_bend"] = round(beyond / amplitude, 2)
         # and well above the noise: the mean of 4 interpolated samples 0.5
@@ -508,7 +521,11 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
         # them (at SNR 4 a real microtubule's bends read up to 0.54 of the
         # amplitude by noise; at SNR 10 the fraction above decides)
         level = max(params.max_light_beyond_bend * amplitude, 2.5 * noise_sigma)
-        if params.max_light_beyond_bend > 0 and beyond > level:
+        if params.max_light_beyond_bend > 0 and beyond > level and _is_prior_filament(points, prior, params, diag):
+            # the light is something else touching the bend (a speck of
+            # debris: mt_dynein_loops frames 5-6), not a second filament
+            diag["light_beyond_bend_on_prior"] = True
+        elif params.max_light_beyond_bend > 0 and beyond > level:
             # a round turn the trace makes between two filaments whose ends
             # meet (the "<"): their merged ends go on beyond the turn
             diag["corner"] = True
@@ -519,6 +536,30 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
             math.isfinite(sigma_fit) and sigma_fit > params.max_profile_sigma_px):
         status = "out_of_focus"
     return points, status, float(skeleton_length), diag
+
+
+def _is_prior_filament(points: np.ndarray, prior: Prior | None, params: CenterlineParams,
+                       diag: dict | None = None) -> bool:
+    """Whether a trace is the prior's filament alone, so that it cannot be two filaments meeting.
+
+    Two filaments meeting in a "<" and traced as one are as long as both
+    arms together; each arm is a filament of at least ``min_length_px``.
+    A trace as long as the prior's filament (the track's robust length)
+    within half that, running along the prior (the mean distance from each
+    to the nearest point of the other at most ``2 prior_match_radius_px``:
+    the filament moves between frames, a dynein-driven microtubule by up to
+    5 px), holds no second filament's arm: it would have to be at least
+    ``min_length_px`` longer, or leave the prior's course for that length.
+    """
+    if prior is None or len(points) < 2 or not prior.length_px > 0:
+        return False
+    prior_pts = np.asarray(prior.points_rc, dtype=float)
+    excess = contour_length(points) - prior.length_px
+    reach = 2.0 * params.prior_match_radius_px
+    dist = max(mean_nearest_distance(points, prior_pts), mean_nearest_distance(prior_pts, points))
+    if diag is not None:
+        diag["vs_prior_px"] = (round(float(excess), 1), round(dist, 2))
+    return bool(abs(excess) <= 0.5 * params.min_length_px and dist <= reach)
 
 
 def _beyond_junctions(strands: list, nodes, reach_px: float = 15.0) -> list:
@@ -590,8 +631,9 @@ def dark_stretch(signal: np.ndarray, points: np.ndarray, amplitude: float, psf_s
     return longest
 
 
-def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float) -> float:
-    """Brightest light just outside the centreline's tight bends (signal units).
+def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float,
+                       amplitude: float = float("nan")) -> float:
+    """Brightest light just outside the centreline's tight bends that the centreline does not explain (signal units).
 
     At every point of a bend tighter than ``4 sigma`` in radius (0.54 um
     for a 1.3 px PSF; every fold of the benchmarks' hairpins, and the round
@@ -604,6 +646,18 @@ def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float)
     the merged ends of two filaments meeting in a "<" go on beyond the
     turn with about twice the amplitude. Returns the largest of those
     means; NaN without a tight bend.
+
+    Another part of the same centreline may lie there: a loop's arm
+    crossing just beyond the bend, the other arm of a wavy filament
+    passing outside it (mt_dynein_loops frames 18, 24-26, 37-39, where the
+    light read 0.4-1.8 of the amplitude). With the line's ``amplitude``,
+    the light such parts put at each sample (a blurred line of that
+    amplitude at their distance, ``A exp(-d^2 / 2 sigma^2)``) is taken off
+    before the largest is taken: what is left is light the trace does not
+    explain. The parts within ``4 pi sigma`` of arclength of the bend (its
+    own arc, whose light the 4 % bound allows for) are not counted. A "<"
+    traced round its corner leaves its merged ends' stem, which is on no
+    part of the trace, as it was.
     """
     pts = np.asarray(points, dtype=float)
     if not math.isfinite(psf_sigma) or psf_sigma <= 0:
@@ -625,7 +679,21 @@ def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float)
     d = np.linspace(2.5, 4.0, 4) * psf_sigma
     rows = pts[idx, 0][:, None] + d[None, :] * outward[:, 0][:, None]
     cols = pts[idx, 1][:, None] + d[None, :] * outward[:, 1][:, None]
-    return float(np.max(_remap(np.asarray(signal, dtype=np.float32), rows, cols).mean(axis=1)))
+    light = _remap(np.asarray(signal, dtype=np.float32), rows, cols)
+    if math.isfinite(amplitude) and amplitude > 0:
+        # the trace's own light at each sample, from its parts away from the bend
+        own_arc = 4.0 * math.pi * psf_sigma
+        dense = _uniform(pts, 0.5, min_points=2)
+        s_dense = arclength(dense)
+        for i, k in enumerate(idx):
+            far = np.abs(s_dense - s[k]) > own_arc
+            if not far.any():
+                continue
+            dr = rows[i][:, None] - dense[far, 0][None, :]
+            dc = cols[i][:, None] - dense[far, 1][None, :]
+            d2 = np.min(dr * dr + dc * dc, axis=1)
+            light[i] -= amplitude * np.exp(-0.5 * d2 / psf_sigma**2)
+    return float(np.max(light.mean(axis=1)))
 
 
 def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
