@@ -302,6 +302,13 @@ def _mean_distance(a: np.ndarray, b: np.ndarray) -> float:
     return 0.5 * (d.min(axis=1).mean() + d.min(axis=0).mean())
 
 
+def _ends_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Summed distance (px) between the two ends of ``a`` and those of ``b``, paired the nearer way."""
+    same = np.hypot(*(a[0] - b[0])) + np.hypot(*(a[-1] - b[-1]))
+    swapped = np.hypot(*(a[0] - b[-1])) + np.hypot(*(a[-1] - b[0]))
+    return float(min(same, swapped))
+
+
 def _node_pairing(graph: SkeletonGraph, node: int, params: CenterlineParams):
     """(ends, best cost, best pairs, margin) of one junction's branch pairing."""
     ends = _edge_ends_at(graph, node)
@@ -699,9 +706,20 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     (margin at least ``min_pairing_margin_deg``): the prior decides only
     where the geometry does not. The rest are scored
     by the relative length error against the prior, the mean distance to the
-    prior's centreline over its length (weight 0.5) and the turning at the
-    junctions over pi (weight 0.1); the margin between the best and the
-    second-best score is recorded (``prior_cost_margin``).
+    prior's centreline over its length (weight 0.5), the distances of its
+    two ends to the prior's two ends (paired the nearer way) over its length
+    (weight 1), and the turning at the junctions over pi (weight 0.1); the
+    margin between the best and the second-best score is recorded
+    (``prior_cost_margin``).
+
+    The end term tells a filament's end from a speck of debris touching it
+    near the end: the two trails differ by a short end branch each, so their
+    lengths and mean distances barely differ, and the turning term prefers
+    the straighter one, which the speck may be (mt_dynein_loops frames 3,
+    8-11: the microtubule turns by 90 deg into a cluster of specks, one of
+    which runs straight on; its tip lay 22-30 px from the prior's end, the
+    true end's 2-3 px). A filament moves between frames, but a move shifts
+    both trails' shared end alike.
     """
     bends = _PriorBends(prior, reach_px=2.0 * params.prior_match_radius_px)
     candidates, seen, n_cornered = [], set(), 0
@@ -724,7 +742,8 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
         length = _trail_length(graph, cand) + end_allowance_px
         length_err = abs(length - prior.length_px) / prior.length_px
         dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
-        scored.append((length_err + 0.5 * dist + 0.1 * turning / math.pi, len(scored)))
+        ends = _ends_distance(pts, prior_pts) / max(prior.length_px, 1.0)
+        scored.append((length_err + 0.5 * dist + ends + 0.1 * turning / math.pi, len(scored)))
     scored.sort()
     best_cost, best = scored[0]
     info["prior_cost"] = round(best_cost, 4)
