@@ -125,7 +125,13 @@ def test_looping_and_wavy_microtubules_keep_their_length(results):
     # frame's centreline had at the same place (the "e" of the wavy movie, frames 9-10
     # and 31; the dynein "9", frames 22-23), the prior predicts the bend and the trail
     # through it is traced: wavy 56 -> 64 %, dynein 36 -> 40 % (looked at frame by frame).
-    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.4), ("mt_wavy_noisy_knotresolver", 0.6)):
+    # Light beyond a tight bend net of the trace's own other parts (a loop's arm crossing
+    # there: dynein 18, 37-39; wavy 35), not refusing the prior's filament for a speck of
+    # debris beyond a bend (dynein 5-6), and the prior's ends in the trail score (the end
+    # turning into the debris cluster, not the speck running straight on: dynein 11):
+    # dynein 40 -> 52 % (22-23 lost: see docs/topology.md), wavy 64 -> 67 %, every new ok
+    # frame looked at in the overlays.
+    for stem, min_ok in (("mt_dynein_loops_knotresolver", 0.5), ("mt_wavy_noisy_knotresolver", 0.66)):
         result = get(results, stem)
         main = result.frames[result.frames["filament"] == 0]
         ok = main[main["status"] == "ok"]

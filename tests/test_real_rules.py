@@ -167,3 +167,20 @@ def test_prior_end_tells_the_filaments_end_from_a_speck_running_straight_on():
     assert choice.points is not None, choice.status
     tips = [np.asarray(choice.points[0], float), np.asarray(choice.points[-1], float)]
     assert min(math.hypot(*(t - (60.0, 150.0))) for t in tips) < 3.0
+
+
+def test_own_light_is_explained_for_skeleton_traces_only():
+    # A skeleton trace passes its junctions as the pairing or the prior
+    # decided, so a loop's crossing beyond a bend is resolved: ok. The fold
+    # tracer orders ridge chains by their fit alone and cannot tell strands
+    # crossing from strands touching (mt_wavy_noisy frame 0, an "e" traced
+    # as an "l" touching itself): the light stays counted, a refusal.
+    pts = _hairpin_with_own_arm_outside()
+    sig = _signal(pts)
+    rinfo = {"psf_sigma_px": SIGMA, "amplitude": _amplitude(sig, pts, 10), "snr": 50.0}
+    params = CenterlineParams(psf_sigma_px=SIGMA)
+    args = (sig, pts, rinfo, [], contour_length(pts))
+    _, status, _, diag = judge_trace(*args, {}, 1.0, params, (0, 0))
+    assert status == "ok", diag
+    _, status, _, diag = judge_trace(*args, {}, 1.0, params, (0, 0), ends_from_model=True)
+    assert status == "ambiguous" and diag.get("corner")

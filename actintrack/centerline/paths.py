@@ -709,8 +709,9 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     prior's centreline over its length (weight 0.5), the distances of its
     two ends to the prior's two ends (paired the nearer way) over its length
     (weight 1), and the turning at the junctions over pi (weight 0.1); the
-    margin between the best and the second-best score is recorded
-    (``prior_cost_margin``).
+    margin of the best trail's score without the end term over the next
+    trail's is recorded (``prior_cost_margin``; negative where the end term
+    alone chose it).
 
     The end term tells a filament's end from a speck of debris touching it
     near the end: the two trails differ by a short end branch each, so their
@@ -719,7 +720,12 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
     8-11: the microtubule turns by 90 deg into a cluster of specks, one of
     which runs straight on; its tip lay 22-30 px from the prior's end, the
     true end's 2-3 px). A filament moves between frames, but a move shifts
-    both trails' shared end alike.
+    both trails' shared end alike. The end term chooses among the trails but
+    does not widen the margin that stands in for an ambiguous junction's
+    pairing: where two filaments' ends meet in a "<", the ends settle which
+    trail is which filament, but a trace through the merged contact bends
+    into the other's end (bench_topology "<" 16 frames seed 0, frame 5:
+    E 0.71 for a straight rod), which the junction's refusal kept out.
     """
     bends = _PriorBends(prior, reach_px=2.0 * params.prior_match_radius_px)
     candidates, seen, n_cornered = [], set(), 0
@@ -743,11 +749,13 @@ def _best_trail_for_prior(graph: SkeletonGraph, strands: list, params: Centerlin
         length_err = abs(length - prior.length_px) / prior.length_px
         dist = _mean_distance(pts, prior_pts) / max(prior.length_px, 1.0)
         ends = _ends_distance(pts, prior_pts) / max(prior.length_px, 1.0)
-        scored.append((length_err + 0.5 * dist + ends + 0.1 * turning / math.pi, len(scored)))
+        shape_cost = length_err + 0.5 * dist + 0.1 * turning / math.pi
+        scored.append((shape_cost + ends, shape_cost, len(scored)))
     scored.sort()
-    best_cost, best = scored[0]
+    best_cost, best_shape, best = scored[0]
     info["prior_cost"] = round(best_cost, 4)
-    info["prior_cost_margin"] = round(scored[1][0] - best_cost, 4) if len(scored) > 1 else math.inf
+    info["prior_cost_margin"] = (round(min(c[1] for c in scored[1:]) - best_shape, 4) if len(scored) > 1
+                                 else math.inf)
     return candidates[best][0], info
 
 
