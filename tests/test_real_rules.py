@@ -184,3 +184,36 @@ def test_own_light_is_explained_for_skeleton_traces_only():
     assert status == "ok", diag
     _, status, _, diag = judge_trace(*args, {}, 1.0, params, (0, 0), ends_from_model=True)
     assert status == "ambiguous" and diag.get("corner")
+
+
+def _band_nears(*polylines):
+    """Per branch of the one junction: (branch length, where its direction chord starts), px."""
+    from actintrack.centerline.paths import _NEAR_PX, _edge_ends_at, _near_px
+    from actintrack.shape import arclength
+
+    graph = skeleton_graph(_skeleton(*polylines), (0, 0))
+    params = CenterlineParams()
+    prune_graph(graph, params.spur_length_px, params.junction_merge_px, params.min_loop_px)
+    (node,) = [n for n, kind in enumerate(graph.kinds) if kind == "junction"]
+    near = _NEAR_PX + graph.radius.get(node, 0.0)
+    return near, sorted((float(arclength(graph.edges[j].points)[-1]), _near_px(graph, j, end))
+                        for j, end in _edge_ends_at(graph, node))
+
+
+def test_a_speck_at_a_filaments_end_is_no_merged_band():
+    # mt_dynein_loops frames 5-6: the microtubule's end turns back by
+    # about 60 deg and a speck of debris touches it there. The branch
+    # directions were read beyond a "merged band" (the rule for a shallow
+    # crossing's foot lying along a filament), the end's chord on its own
+    # bend: pairing margin 54 -> 6 deg, both frames refused. Two branches
+    # long enough to leave a band are what two filaments in one look like.
+    body = _line((40.0, 20.0), (40.0, 150.0), 1.0)
+    end = _line((40.0, 150.0), (50.0, 133.0), 1.0)
+    speck = _line((40.0, 150.0), (40.0, 161.0), 1.0)
+    near, branches = _band_nears(body, end, speck)
+    assert len(branches) == 3 and branches[-1][0] > 100, branches
+    assert all(start == near for _, start in branches), (near, branches)
+    # the same node with the end as long as a filament: a band, read beyond it
+    long_end = _line((40.0, 150.0), (68.0, 102.0), 1.0)
+    near, branches = _band_nears(body, long_end, speck)
+    assert max(start for _, start in branches) > near + 2.0, (near, branches)

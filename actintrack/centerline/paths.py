@@ -90,6 +90,14 @@ def _near_px(graph: SkeletonGraph, k: int, end: int) -> float:
     others = [graph.edges[j].points for j, _ in ends if j != k]
     if not others:
         return near
+    if sum(arclength(graph.edges[j].points)[-1] >= near + _BAND_PX + _CHORD_PX for j, _ in ends) < 2:
+        # two filaments lying in a merged band leave it as two long
+        # branches at least (the "<"'s arms, a crossing's foot and the
+        # filament it ends on); a filament's short end and a speck of
+        # debris touching it there (mt_dynein_loops frames 5-6) are not
+        # that, and a chord beyond the "band" read the end's own bend
+        # (pairing margin 54 -> 6 deg, the frame refused)
+        return near
     other = np.vstack(others)
     # the band is looked for over _BAND_PX beyond the near point (a longer
     # one is strands running side by side, not a crossing: the near chord)
