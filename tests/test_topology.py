@@ -328,3 +328,13 @@ def test_an_end_fit_run_on_across_its_own_body_touches_it():
     # the same curl stopping short of the body, 4 px away and pointing past
     # it, does not touch
     assert end_touches_body(np.vstack([body, arc[:110]]), 1.3) == 0
+
+
+def test_ridge_points_across_a_tight_apex_are_the_fold_s_own_light(tmp_path):
+    # Hairpin 0.45 um (apex radius 2.2 px, below twice the line width the
+    # ridge detector sees): its line points at the apex run across the
+    # fold, and the fold tracer's right trace was refused for 10 px of
+    # "unexplained" ridge (16 frames, seed 0: 88 % right). Beside a bend
+    # that tight they are the apex's own light: 100 %, no silent error.
+    r = _run(16, tmp_path, names=["hairpin 0.45um"])["hairpin 0.45um"]
+    assert r["right"] >= 0.95 and r["n_silent"] == 0, r

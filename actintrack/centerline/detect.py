@@ -494,7 +494,7 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
         return None, "self_contact", float(skeleton_length), diag
     if params.max_unexplained_ridge_px > 0 and mask_crop is not None:
         unexplained, beside = unexplained_ridge(signal, points, other_strands, mask_crop, offset_rc,
-                                                noise_sigma, params)
+                                                noise_sigma, params, psf_sigma if ends_from_model else None)
         diag["unexplained_ridge_px"] = round(unexplained, 1)
         if unexplained > params.max_unexplained_ridge_px:
             diag["best_guess_rc"] = points
@@ -750,7 +750,8 @@ def end_touches_body(points: np.ndarray, psf_sigma: float) -> int:
 
 
 def unexplained_ridge(signal: np.ndarray, points: np.ndarray, other_strands: list, mask_crop: np.ndarray,
-                      offset_rc, noise_sigma: float, params: CenterlineParams) -> tuple[float, bool]:
+                      offset_rc, noise_sigma: float, params: CenterlineParams,
+                      psf_sigma: float | None = None) -> tuple[float, bool]:
     """Longest piece of ridge in an object that the traced centreline does not explain.
 
     The object's line points (:func:`actintrack.ridge.ridge_points` on the
@@ -769,6 +770,17 @@ def unexplained_ridge(signal: np.ndarray, points: np.ndarray, other_strands: lis
 
     A straight piece that crosses the filament's course at more than 50 deg
     is something else lying across it and does not count.
+
+    With ``psf_sigma`` (px; given for the fold tracer's traces, which a
+    model of the whole object's light placed), line points beside a bend
+    tighter than the detector resolves are the bend's own light: where the
+    centreline's radius of curvature is below twice the width of the line
+    the detector sees (``w = sqrt(ridge_sigma_px^2 + psf_sigma^2)``), the
+    Hessian there is that of a blob, not of a line, and its line points run
+    across the fold's apex. Those within ``2 w`` of the apex (its samples
+    and ``w`` of arclength either side) count as explained whatever their
+    direction (bench_topology hairpin 0.45 um: apex radius 2.2 px, 10 px of
+    such points refused the right trace).
 
     Returns the pixel count of the largest 8-connected unexplained piece
     (about its length in px) and whether it lies beside the centreline
@@ -798,6 +810,16 @@ def unexplained_ridge(signal: np.ndarray, points: np.ndarray, other_strands: lis
     # across them
     along = np.abs(np.sum(tangents[nearest] * ridges.tangent, axis=1)) >= math.cos(math.radians(35.0))
     explained = (d_line <= params.ridge_explain_px) & along
+    if psf_sigma is not None and math.isfinite(psf_sigma) and psf_sigma > 0 and len(dense) >= 5:
+        width = math.sqrt(params.ridge_sigma_px**2 + psf_sigma**2)
+        pts = np.asarray(points, dtype=float)
+        s_mid, kappa = curvature(pts)
+        tight = np.abs(np.nan_to_num(kappa)) * 2.0 * width > 1.0
+        if tight.any():
+            s_dense = arclength(dense)
+            # the apex: w of arclength either side of a tight stretch
+            near_tight = np.min(np.abs(s_dense[:, None] - s_mid[tight][None, :]), axis=1) <= width
+            explained |= near_tight[nearest] & (d_line <= 2.0 * width)
     # just beyond the ends, straight on (the end fit may stop a pixel or
     # two short of where the detector still sees a ridge)
     for end, inner in ((dense[0], dense[min(8, len(dense) - 1)]), (dense[-1], dense[max(len(dense) - 9, 0)])):
