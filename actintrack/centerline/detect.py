@@ -500,8 +500,7 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
             diag["best_guess_rc"] = points
             diag["refused_for"] = "unexplained_ridge"
             return None, "self_contact" if beside else "ambiguous", float(skeleton_length), diag
-    dark = dark_stretch(signal, points, rinfo.get("amplitude", float("nan")),
-                        rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5))
+    dark = dark_stretch(signal, points, rinfo.get("amplitude", float("nan")), psf_sigma)
     diag["dark_stretch_px"] = round(dark, 1)
     if params.max_dark_stretch_px > 0 and dark > params.max_dark_stretch_px:
         # the trace runs where there is no filament (an end extended past
@@ -516,8 +515,7 @@ def judge_trace(signal: np.ndarray, points: np.ndarray, rinfo: dict, other_stran
     # which cannot tell two strands crossing from two touching (a kiss):
     # light beside its bends stays counted (mt_wavy_noisy frame 0, an "e"
     # traced as an "l" touching itself).
-    beyond = light_beyond_bends(signal, points, rinfo.get("psf_sigma_px", params.psf_sigma_px or 1.5),
-                                float("nan") if ends_from_model else amplitude)
+    beyond = light_beyond_bends(signal, points, psf_sigma, float("nan") if ends_from_model else amplitude)
     if math.isfinite(beyond) and math.isfinite(amplitude) and amplitude > 0:
         diag["light_beyond_bend"] = round(beyond / amplitude, 2)
         # and well above the noise: the mean of 4 interpolated samples 0.5
