@@ -20,6 +20,13 @@ less disturbed by other jobs on a loaded machine, and its excess over the
 wall time shows how much of the work ran in parallel.
 Target: process / chain <= 2 (wall time).
 
+Fixed and per-frame cost (``--marginal-frames M``, off by default): the
+three runs are timed again on a movie of ``M`` frames, and the difference
+between the two movie lengths gives each run's cost per additional frame
+and its fixed cost (the observables figure, the tables' files, meta.json,
+opening the movie and the writers). The ratio of the per-frame costs is
+what a long movie approaches; the target above is read at ``--frames``.
+
 Memory: ``process_movie`` runs in a fresh subprocess on movies of 100 and
 1000 frames; its peak resident set size is printed next to that of a
 subprocess that only imports the package and reads one frame. The peak is
@@ -30,7 +37,7 @@ memory, several runs done) it reported the parent's size, not the child's;
 it is printed beside, in brackets. Target: flat with movie length, 1000
 frames within 400 MB.
 
-Run: ``python benchmarks/bench_process_speed.py [--frames 100] [--memory-frames 100 1000]``.
+Run: ``python benchmarks/bench_process_speed.py [--frames 100] [--memory-frames 100 1000] [--marginal-frames 300]``.
 """
 
 from __future__ import annotations
@@ -124,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=100, help="frames in the speed movie")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--memory-frames", type=int, nargs="*", default=[100, 1000])
+    ap.add_argument("--marginal-frames", type=int, default=0,
+                    help="also time a movie of this many frames: fixed and per-frame cost (0: off)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_speed_") as tmp:
         tmp = Path(tmp)
@@ -171,6 +180,34 @@ def main(argv=None) -> int:
               f"every {ov.get('frame_stride')} frame(s), {ov.get('format')}, drawn {ov.get('drawn')}")
         ok = (result.frames["status"] == "ok").mean()
         print(f"  frames ok: {100 * ok:.0f} %")
+
+        if args.marginal_frames:
+            m_count = args.marginal_frames
+            if m_count == n:
+                raise SystemExit(f"--marginal-frames {m_count}: must differ from --frames")
+            long_movie = make_movie(tmp / "marginal.tif", m_count)
+            with read_movie(long_movie) as m:
+                long_frames = [m[i] for i in range(len(m))]
+            long_runs = {
+                "chain": lambda: bare_chain(long_frames),
+                "full": lambda: process_movie(long_movie, out=tmp / "out4", quiet=True),
+                "bare": lambda: process_movie(long_movie, out=tmp / "out5", quiet=True, overlay=False),
+            }
+            long_wall = {k: float("inf") for k in long_runs}
+            for _ in range(args.repeats):
+                for name, fn in long_runs.items():
+                    w, _, _ = timed(fn)
+                    long_wall[name] = min(long_wall[name], w)
+            per = {k: (long_wall[k] - wall[k]) / (m_count - n) for k in long_runs}
+            fixed = {k: wall[k] - n * per[k] for k in long_runs}
+            print(f"fixed and per-frame cost, from {n} and {m_count} frames (best of {args.repeats}):")
+            for label, name in (("bare chain:", "chain"), ("process_movie, all outputs:", "full"),
+                                ("process_movie without overlay video and figure:", "bare")):
+                text = f"  {label:52s} {1e3 * per[name]:6.1f} ms/frame + {fixed[name]:6.3f} s fixed"
+                if name != "chain":
+                    text += (f"   per-frame ratio {per[name] / per['chain']:.2f}"
+                             f"   (ratio at {m_count} frames {long_wall[name] / long_wall['chain']:.2f})")
+                print(text)
 
         if args.memory_frames:
             print("peak resident memory of a subprocess (its own VmHWM; [ru_maxrss, which includes the "
