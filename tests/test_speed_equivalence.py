@@ -25,6 +25,7 @@ import pandas as pd
 import pytest
 import scipy.linalg as sla
 from scipy.ndimage import median_filter
+from scipy.special import ndtr
 
 from actintrack import centerline as C
 from actintrack import render, segment as S, shape, synthetic as syn, tables
@@ -320,6 +321,69 @@ def test_exact_medians():
     assert math.isnan(C._median_of(x))
 
 
+def _end_fit_reference(grid: np.ndarray, s: np.ndarray, y: np.ndarray, psf_sigma: float):
+    """The former numpy form of ``refine._end_fit_grid``."""
+    model = ndtr((grid[:, None] - s[None, :]) / psf_sigma)  # (G, S)
+    n = s.size
+    sum_m = model.sum(axis=1)
+    sum_mm = (model * model).sum(axis=1)
+    sum_y = y.sum()
+    sum_my = model @ y
+    det = n * sum_mm - sum_m**2
+    det = np.where(det > 1e-12, det, np.inf)
+    amp = (n * sum_my - sum_m * sum_y) / det
+    base = (sum_mm * sum_y - sum_m * sum_my) / det
+    # residual sum of squares in closed form
+    resid = float(y @ y) - amp * sum_my - base * sum_y
+    resid = np.where(amp > 0, resid, np.inf)
+    if not np.any(np.isfinite(resid)):
+        return None
+    k = int(np.argmin(resid))
+    return grid[k], amp[k], base[k]
+
+
+def test_end_fit_kernel_agrees_with_the_numpy_form():
+    # The compiled end fit against its former numpy form on the profiles of
+    # rendered frames' ends and on pure noise: the same grid point chosen
+    # (the residuals differ by rounding only: erfc from libm instead of
+    # scipy's ndtr, sums in another order; a tie within 1e-12 relative
+    # could pick a neighbour, which no input here has), amplitude and
+    # baseline to 1e-9 relative.
+    rng = np.random.default_rng(11)
+    n_fits = 0
+    for trial in range(300):
+        sigma = float(rng.uniform(0.9, 2.5))
+        s = np.arange(-rng.uniform(3, 12), 4 * sigma + 5 + 1e-9, 0.5)
+        end = float(rng.uniform(-2, 4))
+        amp = float(rng.choice([0.0, 5.0, 90.0, 2000.0]))
+        y = amp * 0.5 * (1 + np.vectorize(math.erf)((end - s) / (math.sqrt(2) * sigma))) + rng.normal(0, 9, s.size)
+        for step in (0.25, 0.02):
+            grid = np.arange(-2.5 * sigma, 2.5 * sigma + 5, step)
+            fast, slow = C.refine._end_fit_grid(grid, s, y, sigma), _end_fit_reference(grid, s, y, sigma)
+            assert (fast is None) == (slow is None)
+            if fast is None:
+                continue
+            n_fits += 1
+            assert fast[0] == slow[0]
+            assert fast[1] == pytest.approx(slow[1], rel=1e-9, abs=1e-9)
+            assert fast[2] == pytest.approx(slow[2], rel=1e-9, abs=1e-9)
+    assert n_fits > 400
+
+
+def test_exact_percentile():
+    # numpy's linear percentile, the same numbers (the refinement's
+    # single-strand amplitude is the 35th percentile of its profile fits).
+    rng = np.random.default_rng(7)
+    for n in list(range(1, 40)) + [97, 200]:
+        x = rng.normal(50, 20, n) * 10.0 ** rng.integers(-3, 3)
+        if n % 4 == 0:
+            x = np.round(x)  # ties
+        for q in (0.0, 5.0, 35.0, 50.0, 95.0, 100.0, float(rng.uniform(0, 100))):
+            assert C.refine._percentile_of(x, q) == float(np.percentile(x, q)), (n, q)
+    x[2] = np.nan
+    assert math.isnan(C.refine._percentile_of(x, 35.0))
+
+
 def test_refinement_end_to_end_agrees_with_the_numpy_form(monkeypatch):
     # The whole detection with the compiled routines against the same with
     # the numpy reference routines patched in. They differ by rounding only,
@@ -335,6 +399,7 @@ def test_refinement_end_to_end_agrees_with_the_numpy_form(monkeypatch):
     monkeypatch.setattr(C.refine, "_gather_strips", _gather_reference)
     monkeypatch.setattr(C.refine, "_mean_shift", _mean_shift_reference)
     monkeypatch.setattr(C.refine, "_gaussian_fits", _gaussian_fits_reference)
+    monkeypatch.setattr(C.refine, "_end_fit_grid", _end_fit_reference)
     slow = [C.detect_filaments(f) for f in frames]
     n_compared = 0
     for a_dets, b_dets in zip(fast, slow):

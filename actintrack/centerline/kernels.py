@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -334,3 +335,41 @@ def _lambda_search_kernel(penalty, w, p, wp, mu, use_mu, sure, dof_penalty, grid
     _, z, tr, rss, status = _banded_criterion_kernel_jit(penalty, w, p, wp, 10.0**best, mu, use_mu, sure,
                                                          dof_penalty)
     return z, best, tr, rss, status
+
+
+@_compiled
+def _end_fit_kernel(grid, s, y, psf_sigma):
+    """Best ``(k, A, b)`` of ``A Phi((grid[k] - s) / sigma) + b`` (see :func:`refine._end_fit_grid`; k = -1: none).
+
+    ``Phi`` is the normal CDF, ``erfc(-x / sqrt 2) / 2``; ``A`` and ``b`` by
+    linear least squares for each grid point, its residual sum of squares
+    in closed form, the least one with ``A > 0`` chosen (the first of equals).
+    """
+    n = s.shape[0]
+    sum_y = 0.0
+    sum_yy = 0.0
+    for j in range(n):
+        sum_y += y[j]
+        sum_yy += y[j] * y[j]
+    root2 = np.sqrt(2.0)
+    best_k, best_amp, best_base, best_resid = -1, np.nan, np.nan, np.inf
+    for k in range(grid.shape[0]):
+        sum_m = 0.0
+        sum_mm = 0.0
+        sum_my = 0.0
+        for j in range(n):
+            m = 0.5 * math.erfc(-((grid[k] - s[j]) / psf_sigma) / root2)
+            sum_m += m
+            sum_mm += m * m
+            sum_my += m * y[j]
+        det = n * sum_mm - sum_m * sum_m
+        if not det > 1e-12:
+            continue
+        amp = (n * sum_my - sum_m * sum_y) / det
+        if not amp > 0:
+            continue
+        base = (sum_mm * sum_y - sum_m * sum_my) / det
+        resid = sum_yy - amp * sum_my - base * sum_y
+        if resid < best_resid:
+            best_k, best_amp, best_base, best_resid = k, amp, base, resid
+    return best_k, best_amp, best_base

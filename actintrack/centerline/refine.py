@@ -10,10 +10,9 @@ import cv2
 import numpy as np
 import scipy.linalg as sla
 from scipy.ndimage import median_filter
-from scipy.special import ndtr
 
 from ..shape import arclength, contour_length, resample
-from .kernels import (_banded_criterion_kernel, _fit_errors_kernel, _gauss_fit_kernel, _lambda_search_kernel,
+from .kernels import (_banded_criterion_kernel, _end_fit_kernel, _fit_errors_kernel, _gauss_fit_kernel, _lambda_search_kernel,
                       _mean_shift_kernel, _strip_kernel)
 from .params import _MAD_SIGMA, CenterlineParams
 
@@ -415,24 +414,12 @@ def fit_end(signal: np.ndarray, curve: np.ndarray, at_end: str, psf_sigma: float
 
 
 def _end_fit_grid(grid: np.ndarray, s: np.ndarray, y: np.ndarray, psf_sigma: float):
-    """Best ``(s0, A, b)`` of ``A Phi((s0 - s) / sigma) + b`` over a grid of ``s0``."""
-    model = ndtr((grid[:, None] - s[None, :]) / psf_sigma)  # (G, S)
-    n = s.size
-    sum_m = model.sum(axis=1)
-    sum_mm = (model * model).sum(axis=1)
-    sum_y = y.sum()
-    sum_my = model @ y
-    det = n * sum_mm - sum_m**2
-    det = np.where(det > 1e-12, det, np.inf)
-    amp = (n * sum_my - sum_m * sum_y) / det
-    base = (sum_mm * sum_y - sum_m * sum_my) / det
-    # residual sum of squares in closed form
-    resid = float(y @ y) - amp * sum_my - base * sum_y
-    resid = np.where(amp > 0, resid, np.inf)
-    if not np.any(np.isfinite(resid)):
+    """Best ``(s0, A, b)`` of ``A Phi((s0 - s) / sigma) + b`` over a grid of ``s0`` (None: no fit with ``A > 0``)."""
+    k, amp, base = _end_fit_kernel(np.ascontiguousarray(grid, dtype=np.float64), np.ascontiguousarray(s, dtype=np.float64),
+                                   np.ascontiguousarray(y, dtype=np.float64), float(psf_sigma))
+    if k < 0:
         return None
-    k = int(np.argmin(resid))
-    return grid[k], amp[k], base[k]
+    return grid[k], amp, base
 
 
 def _extend_or_trim(curve: np.ndarray, at_end: str, s0: float, step: float) -> np.ndarray:
@@ -584,7 +571,7 @@ def refine_centerline(signal: np.ndarray, path_rc: np.ndarray, noise_sigma: floa
         # single-strand amplitude: the lower-middle of the distribution, so
         # that a doubled stretch (or a bright blob) does not set it
         amp = prof.amplitudes
-        amplitude_ref = float(np.percentile(amp[finite], 35))
+        amplitude_ref = _percentile_of(amp[finite], 35.0)
         smooth_amp = _running_median(amp, 5)
         doubled = smooth_amp > params.doubled_ratio * max(amplitude_ref, 1e-12)
         sig = np.where(finite, prof.sigmas, 1e3)
@@ -686,6 +673,31 @@ def _running_median(x: np.ndarray, width: int) -> np.ndarray:
     padded = np.concatenate([np.full(half, x[0]), x, np.full(half, x[-1])])
     windows = np.lib.stride_tricks.sliding_window_view(padded, width)
     return np.sort(windows, axis=1)[:, half]
+
+
+def _percentile_of(values, q: float) -> float:
+    """``float(np.percentile(values, q))`` (its default, linear method), the same number, at a fraction of its overhead.
+
+    numpy takes the sorted data's value at the fractional index ``(n - 1) q / 100``,
+    interpolated between its two neighbours ``a`` and ``b`` as ``a + (b - a) g``
+    for a fraction ``g < 0.5`` and ``b - (b - a) (1 - g)`` above (the same
+    arithmetic here), and NaN when any value is NaN.
+    """
+    x = np.asarray(values, dtype=float).ravel()
+    n = x.size
+    if n == 0 or not 0.0 <= q <= 100.0:
+        return float(np.percentile(x, q))  # numpy's error
+    ordered = np.sort(x)
+    if np.isnan(ordered[-1]):
+        return float("nan")
+    virtual = (n - 1) * (q / 100.0)
+    below = int(math.floor(virtual))
+    above = min(below + 1, n - 1)
+    gamma = virtual - below
+    a, b = float(ordered[below]), float(ordered[above])
+    if gamma >= 0.5:
+        return b - (b - a) * (1.0 - gamma)
+    return a + (b - a) * gamma
 
 
 def _median_of(values) -> float:
