@@ -81,12 +81,18 @@ def as_centerline(points) -> np.ndarray:
 
 def segment_lengths(r: np.ndarray) -> np.ndarray:
     """Lengths of the ``N - 1`` segments of the polyline."""
-    return np.hypot(*np.diff(np.asarray(r, dtype=float), axis=0).T)
+    r = np.asarray(r, dtype=float)
+    d = r[1:] - r[:-1]  # np.diff's arithmetic, without its per-call overhead (called thousands of times a movie)
+    return np.hypot(d[:, 0], d[:, 1])
 
 
 def arclength(r: np.ndarray) -> np.ndarray:
     """Arclength ``s`` at each point, starting at 0."""
-    return np.concatenate([[0.0], np.cumsum(segment_lengths(r))])
+    h = segment_lengths(r)
+    s = np.empty(h.size + 1)
+    s[0] = 0.0
+    np.cumsum(h, out=s[1:])
+    return s
 
 
 def contour_length(r: np.ndarray) -> float:
@@ -185,7 +191,7 @@ def tangent_angles(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Angle of each segment from +x, unwrapped so that it is continuous.
     """
     r = np.asarray(r, dtype=float)
-    d = np.diff(r, axis=0)
+    d = r[1:] - r[:-1]
     h = np.hypot(d[:, 0], d[:, 1])
     keep = h > 0  # repeated points carry no direction
     d, h = d[keep], h[keep]
@@ -241,7 +247,9 @@ def resample(r: np.ndarray, n_points: int) -> np.ndarray:
     if n_points < 2:
         raise ValueError("n_points must be at least 2")
     s = arclength(r)
-    keep = np.concatenate([[True], np.diff(s) > 0])
+    keep = np.empty(s.size, dtype=bool)
+    keep[0] = True
+    np.greater(s[1:], s[:-1], out=keep[1:])
     s, r = s[keep], r[keep]
     target = np.linspace(0.0, s[-1], n_points)
     return np.column_stack([np.interp(target, s, r[:, 0]), np.interp(target, s, r[:, 1])])
