@@ -115,8 +115,9 @@ MET = ["X 60deg", "X 90deg", "< contact"]
 
 
 #: Fold classes that meet the issue's targets at these 6 frames (not in
-#: every run: the end curl at 16 frames, seed 0 is right in 62 %, the fold
-#: tracer refusing the rest).
+#: every run: the end curl at 16 frames, seed 0 is right in 88 %, the fold
+#: tracer refusing the rest; 62 % before a corner gave way to the same light
+#: run in the other order).
 FOLDS_MET = ["end curl"]
 
 
@@ -338,3 +339,17 @@ def test_ridge_points_across_a_tight_apex_are_the_fold_s_own_light(tmp_path):
     # that tight they are the apex's own light: 100 %, no silent error.
     r = _run(16, tmp_path, names=["hairpin 0.45um"])["hairpin 0.45um"]
     assert r["right"] >= 0.95 and r["n_silent"] == 0, r
+
+
+def test_a_curl_traced_tip_first_gives_way_to_the_same_light_run_body_first(tmp_path):
+    # An end curled until its tip touches its body: the light model's fits
+    # of the same pixels in two orders, "body - curl - tip at the body" and
+    # "body - tip - curl backwards - end at the body", differ by 2-19
+    # residual variances (under the 25 of the margin: the light cannot tell
+    # them apart), and the least-RSS one was the second in 7 of 64 frames
+    # (16 frames, seeds 0-3), its corner at the contact (0.5-1.1 / px, the
+    # body's light beyond it) refusing the object. The other order, judged
+    # by every rule, is the filament (16 frames, seed 0: right 62 -> 88 %,
+    # no silent error).
+    r = _run(16, tmp_path, names=["end curl"])["end curl"]
+    assert r["right"] >= 0.85 and r["n_silent"] == 0, r

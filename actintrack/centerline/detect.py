@@ -234,11 +234,12 @@ def trace_object(signal: np.ndarray, skeleton_crop: np.ndarray, offset_rc, area_
 
 def _trace_merged_strands(signal, refused: tuple, mask_crop, offset_rc, noise_sigma, params, prior):
     """A ``self_contact`` object traced again by :func:`folds.trace_fold`; the refusal stands unless it is ok."""
-    from .folds import trace_fold
+    from .folds import finish_fit, trace_fold
 
     _, _, skeleton_length, diag = refused
     points, info = trace_fold(signal, mask_crop, offset_rc, noise_sigma, params,
                               None if prior is None else prior.points_rc)
+    alternatives = info.pop("_fold_alternatives", [])
     fold_diag = dict(diag, **info, fold_traced=True)
     if points is None:
         diag.update(info)
@@ -251,6 +252,29 @@ def _trace_merged_strands(signal, refused: tuple, mask_crop, offset_rc, noise_si
         return refused
     judged = judge_trace(signal, points, info, [], skeleton_length, fold_diag, noise_sigma, params, offset_rc,
                          mask_crop, ends_from_model=True)
+    rank = 0
+    while judged[1] != "ok" and judged[3].get("corner") and rank < len(alternatives):
+        # The best fit turns a corner one filament cannot turn (too tight,
+        # or the light goes on beyond it). A fit on the same pixels whose
+        # light it does not beat by the margin is as good an account of the
+        # light: it runs them in another order (an end curled onto its body
+        # traced body - tip - curl backwards: a corner at the contact, the
+        # body's light beyond it). It is judged by every rule in its place;
+        # any refusal but another corner ends the search.
+        alt_info = dict(info)
+        alt_info.pop("fold_refused", None)
+        alt = finish_fit(alternatives[rank], noise_sigma, params, alt_info)
+        rank += 1
+        if alt is None or contour_length(alt) < params.fold_min_skeleton_fraction * skeleton_length:
+            break
+        alt_diag = dict(diag, **alt_info, fold_traced=True, fold_alternative=rank)
+        alt_diag.pop("best_guess_rc", None)
+        alt_judged = judge_trace(signal, alt, alt_info, [], skeleton_length, alt_diag, noise_sigma, params,
+                                 offset_rc, mask_crop, ends_from_model=True)
+        if alt_judged[1] == "ok" or alt_judged[3].get("corner"):
+            judged, fold_diag, info = alt_judged, alt_diag, alt_info
+        else:
+            break
     if judged[1] != "ok":
         diag.update(info, fold_refused=f"{judged[1]} by the rules")
         diag["fold_rules"] = {k: v for k, v in judged[3].items() if k in (

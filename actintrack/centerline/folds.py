@@ -588,22 +588,52 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     if margin < params.fold_min_margin:
         info["fold_refused"] = "margin"
         return None, info
-    if max(best["end_sd_px"]) > params.fold_max_end_sd_px:
-        info["fold_refused"] = "ends"
+    points = finish_fit(best, noise_sigma, params, info)
+    if points is None:
         return None, info
+    # Fits that lie on the same pixels as the best (one explanation for the
+    # margin) and whose light it does not beat by the margin: the light
+    # cannot tell them from it. They may still run those pixels in another
+    # order: where an end curls onto its body, "body, curl, tip at the body"
+    # and "body, tip, curl backwards, end at the body" cover the same
+    # pixels, the second turning a corner at the contact that one filament
+    # cannot (detect._trace_merged_strands judges them only then).
+    info["_fold_alternatives"] = [
+        f for f in fits[1:] if all(f is not o for o in others)
+        and (f["rss"] - best["rss"]) / best["residual_var"] < params.fold_min_margin
+        and (not others or (others[0]["rss"] - f["rss"]) / best["residual_var"] >= params.fold_min_margin)]
+    return points, info
+
+
+def finish_fit(fit: dict, noise_sigma: float, params: CenterlineParams, info: dict) -> np.ndarray | None:
+    """The checks of one light-model fit (ends located, local residuals, end hooks) and its smoothed points.
+
+    ``info`` gets the fit's ``fold_end_sd_px``, ``fold_max_local_chi2``,
+    ``psf_sigma_px``, ``amplitude``, ``snr`` and, when a check fails (None
+    returned), ``fold_refused``.
+    """
+    info["fold_end_sd_px"] = [round(v, 2) for v in fit["end_sd_px"]]
+    ratio = fit["max_local_chi2"]
+    info["fold_max_local_chi2"] = round(ratio, 2)
+    info["psf_sigma_px"] = fit["psf_sigma_px"]
+    info["amplitude"] = fit["amplitude"]
+    info["snr"] = fit["amplitude"] / noise_sigma if noise_sigma > 0 else math.inf
+    if max(fit["end_sd_px"]) > params.fold_max_end_sd_px:
+        info["fold_refused"] = "ends"
+        return None
     if not ratio <= params.fold_max_local_chi2:
         info["fold_refused"] = "residuals"
-        return None, info
-    sigmas = best["sigmas"] * _third_difference_scale(best["points"], best["sigmas"])
-    z, _ = smooth_points(best["points"], sigmas, method=params.smoothing, scale=params.smoothing_scale,
+        return None
+    sigmas = fit["sigmas"] * _third_difference_scale(fit["points"], fit["sigmas"])
+    z, _ = smooth_points(fit["points"], sigmas, method=params.smoothing, scale=params.smoothing_scale,
                          order=params.smoothing_order, dof_penalty=params.dof_penalty)
     points = _smooth_resample(z, params.spacing_px)
     hooked = end_hooks(points, info["psf_sigma_px"])
     if hooked:
         info["fold_end_hooks"] = hooked
         info["fold_refused"] = "end hook"
-        return None, info
-    return points, info
+        return None
+    return points
 
 
 def end_hooks(points: np.ndarray, psf_sigma: float) -> int:
