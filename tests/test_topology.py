@@ -353,3 +353,16 @@ def test_a_curl_traced_tip_first_gives_way_to_the_same_light_run_body_first(tmp_
     # no silent error).
     r = _run(16, tmp_path, names=["end curl"])["end curl"]
     assert r["right"] >= 0.85 and r["n_silent"] == 0, r
+
+
+def test_a_wiggle_on_an_arm_is_no_bend_to_read_light_beyond(tmp_path):
+    # Hairpin 0.45 um, 16 frames, seed 3, frame 9: the fold tracer's right
+    # trace wiggles on its lower arm beside the apex, one point at a time
+    # just tighter than 1 / (4 sigma) and turning the trace by about 13 deg,
+    # and the "outside" of those wiggles faces the other arm, 4.4 px away:
+    # 0.64 and 0.91 of the amplitude, refused as a "<" corner. Bends that
+    # turn the trace by less than 45 deg are not read: 15 of 16 right
+    # (14 without the rule; the one silent error of this run, a frame whose
+    # E comes out high, is another matter).
+    r = _run(16, tmp_path, names=["hairpin 0.45um"], seed=3)["hairpin 0.45um"]
+    assert r["right"] >= 15 / 16 - 1e-9, r

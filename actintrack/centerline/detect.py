@@ -660,7 +660,7 @@ def dark_stretch(signal: np.ndarray, points: np.ndarray, amplitude: float, psf_s
 
 
 def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float,
-                       amplitude: float = float("nan")) -> float:
+                       amplitude: float = float("nan"), min_turn_deg: float = 45.0) -> float:
     """Brightest light just outside the centreline's tight bends that the centreline does not explain (signal units).
 
     At every point of a bend tighter than ``4 sigma`` in radius (0.54 um
@@ -686,6 +686,11 @@ def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float,
     own arc, whose light the 4 % bound allows for) are not counted. A "<"
     traced round its corner leaves its merged ends' stem, which is on no
     part of the trace, as it was.
+
+    A bend is a stretch of tight curvature of one sign that turns the trace
+    by at least ``min_turn_deg`` (deg): a "<" corner turns it by more than
+    90 deg, a fold by about 180. A stretch turning it less is a wiggle on a
+    straight run, whose outside may face the filament's own other arm.
     """
     pts = np.asarray(points, dtype=float)
     if not math.isfinite(psf_sigma) or psf_sigma <= 0:
@@ -696,10 +701,27 @@ def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float,
     _, kappa = curvature(pts)
     k_vertex = np.zeros(len(pts))
     k_vertex[1:-1] = 0.5 * (np.abs(kappa[:-1]) + np.abs(kappa[1:]))
+    signed = np.zeros(len(pts))
+    signed[1:-1] = 0.5 * (kappa[:-1] + kappa[1:])
     end_zone = 3.0 * psf_sigma + 3.0
     h = 3
     idx = np.arange(h, len(pts) - h)
-    idx = idx[(k_vertex[idx] * 4.0 * psf_sigma > 1.0) & (s[idx] > end_zone) & (s[idx] < s[-1] - end_zone)]
+    tight = k_vertex[idx] * 4.0 * psf_sigma > 1.0
+    # A bend is a stretch of tight curvature of one sign that turns the
+    # trace by at least min_turn_deg; a shorter one is a wiggle of the
+    # trace on a straight run, whose "outside" may face the filament's own
+    # other arm (a 0.45 um hairpin's arm beside its apex: one point, 13 deg,
+    # read 0.91 of the amplitude there).
+    step = pts[1:] - pts[:-1]
+    theta = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))  # of segment i, from point i to i + 1
+    sign = np.sign(signed[idx])
+    turning = np.zeros(len(idx))
+    for a, b in _runs(tight):
+        cuts = [a] + [k for k in range(a + 1, b) if sign[k] != sign[k - 1]] + [b]
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            # vertices idx[lo] .. idx[hi - 1]: from the segment before the first to the one after the last
+            turning[lo:hi] = abs(theta[idx[hi - 1]] - theta[idx[lo] - 1])
+    idx = idx[tight & (turning >= math.radians(min_turn_deg)) & (s[idx] > end_zone) & (s[idx] < s[-1] - end_zone)]
     if not len(idx):
         return float("nan")
     inward = 0.5 * (pts[idx - h] + pts[idx + h]) - pts[idx]
