@@ -21,7 +21,8 @@ wall time shows how much of the work ran in parallel.
 Target: process / chain <= 2 (wall time).
 
 Fixed and per-frame cost (``--marginal-frames M``, off by default): the
-three runs are timed again on a movie of ``M`` frames, and the difference
+chain and the two runs of ``process_movie`` are timed on a movie of ``M``
+frames too, in the same interleaved repeats, and the difference
 between the two movie lengths gives each run's cost per additional frame
 and its fixed cost (the observables figure, the tables' files, meta.json,
 opening the movie and the writers). The ratio of the per-frame costs is
@@ -148,6 +149,19 @@ def main(argv=None) -> int:
             "bare": lambda: process_movie(movie, out=tmp / "out2", quiet=True, overlay=False),
             "other": lambda: process_movie(movie, out=tmp / "out3", quiet=True, pipeline=not default_pipeline),
         }
+        if args.marginal_frames:
+            m_count = args.marginal_frames
+            if m_count == n:
+                raise SystemExit(f"--marginal-frames {m_count}: must differ from --frames")
+            long_movie = make_movie(tmp / "marginal.tif", m_count)
+            with read_movie(long_movie) as m:
+                long_frames = [m[i] for i in range(len(m))]
+            # timed in the same interleaved loop: the machine's speed drifts between loops
+            runs.update({
+                "chain_long": lambda: bare_chain(long_frames),
+                "full_long": lambda: process_movie(long_movie, out=tmp / "out4", quiet=True),
+                "bare_long": lambda: process_movie(long_movie, out=tmp / "out5", quiet=True, overlay=False),
+            })
         wall = {k: float("inf") for k in runs}
         cpu = {k: float("inf") for k in runs}
         result = bare_result = None
@@ -182,24 +196,9 @@ def main(argv=None) -> int:
         print(f"  frames ok: {100 * ok:.0f} %")
 
         if args.marginal_frames:
-            m_count = args.marginal_frames
-            if m_count == n:
-                raise SystemExit(f"--marginal-frames {m_count}: must differ from --frames")
-            long_movie = make_movie(tmp / "marginal.tif", m_count)
-            with read_movie(long_movie) as m:
-                long_frames = [m[i] for i in range(len(m))]
-            long_runs = {
-                "chain": lambda: bare_chain(long_frames),
-                "full": lambda: process_movie(long_movie, out=tmp / "out4", quiet=True),
-                "bare": lambda: process_movie(long_movie, out=tmp / "out5", quiet=True, overlay=False),
-            }
-            long_wall = {k: float("inf") for k in long_runs}
-            for _ in range(args.repeats):
-                for name, fn in long_runs.items():
-                    w, _, _ = timed(fn)
-                    long_wall[name] = min(long_wall[name], w)
-            per = {k: (long_wall[k] - wall[k]) / (m_count - n) for k in long_runs}
-            fixed = {k: wall[k] - n * per[k] for k in long_runs}
+            long_wall = {k: wall[k + "_long"] for k in ("chain", "full", "bare")}
+            per = {k: (long_wall[k] - wall[k]) / (m_count - n) for k in long_wall}
+            fixed = {k: wall[k] - n * per[k] for k in long_wall}
             print(f"fixed and per-frame cost, from {n} and {m_count} frames (best of {args.repeats}):")
             for label, name in (("bare chain:", "chain"), ("process_movie, all outputs:", "full"),
                                 ("process_movie without overlay video and figure:", "bare")):
