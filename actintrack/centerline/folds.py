@@ -579,12 +579,7 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     margin = (others[0]["rss"] - best["rss"]) / best["residual_var"] if others else math.inf
     info["fold_candidates"] = len(fits)
     info["fold_margin"] = round(margin, 1) if math.isfinite(margin) else margin
-    info["fold_end_sd_px"] = [round(v, 2) for v in best["end_sd_px"]]
-    ratio = best["max_local_chi2"]
-    info["fold_max_local_chi2"] = round(ratio, 2)
-    info["psf_sigma_px"] = best["psf_sigma_px"]
-    info["amplitude"] = best["amplitude"]
-    info["snr"] = best["amplitude"] / noise_sigma if noise_sigma > 0 else math.inf
+    _record_fit(best, noise_sigma, info)
     if margin < params.fold_min_margin:
         info["fold_refused"] = "margin"
         return None, info
@@ -605,6 +600,15 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
     return points, info
 
 
+def _record_fit(fit: dict, noise_sigma: float, info: dict) -> None:
+    """A light-model fit's figures in the diagnostics: end errors, local residuals, PSF, amplitude, SNR."""
+    info["fold_end_sd_px"] = [round(v, 2) for v in fit["end_sd_px"]]
+    info["fold_max_local_chi2"] = round(fit["max_local_chi2"], 2)
+    info["psf_sigma_px"] = fit["psf_sigma_px"]
+    info["amplitude"] = fit["amplitude"]
+    info["snr"] = fit["amplitude"] / noise_sigma if noise_sigma > 0 else math.inf
+
+
 def finish_fit(fit: dict, noise_sigma: float, params: CenterlineParams, info: dict) -> np.ndarray | None:
     """The checks of one light-model fit (ends located, local residuals, end hooks) and its smoothed points.
 
@@ -612,16 +616,11 @@ def finish_fit(fit: dict, noise_sigma: float, params: CenterlineParams, info: di
     ``psf_sigma_px``, ``amplitude``, ``snr`` and, when a check fails (None
     returned), ``fold_refused``.
     """
-    info["fold_end_sd_px"] = [round(v, 2) for v in fit["end_sd_px"]]
-    ratio = fit["max_local_chi2"]
-    info["fold_max_local_chi2"] = round(ratio, 2)
-    info["psf_sigma_px"] = fit["psf_sigma_px"]
-    info["amplitude"] = fit["amplitude"]
-    info["snr"] = fit["amplitude"] / noise_sigma if noise_sigma > 0 else math.inf
+    _record_fit(fit, noise_sigma, info)
     if max(fit["end_sd_px"]) > params.fold_max_end_sd_px:
         info["fold_refused"] = "ends"
         return None
-    if not ratio <= params.fold_max_local_chi2:
+    if not fit["max_local_chi2"] <= params.fold_max_local_chi2:
         info["fold_refused"] = "residuals"
         return None
     sigmas = fit["sigmas"] * _third_difference_scale(fit["points"], fit["sigmas"])
