@@ -707,11 +707,10 @@ def light_beyond_bends(signal: np.ndarray, points: np.ndarray, psf_sigma: float,
     h = 3
     idx = np.arange(h, len(pts) - h)
     tight = k_vertex[idx] * 4.0 * psf_sigma > 1.0
-    # A bend is a stretch of tight curvature of one sign that turns the
-    # trace by at least min_turn_deg; a shorter one is a wiggle of the
-    # trace on a straight run, whose "outside" may face the filament's own
-    # other arm (a 0.45 um hairpin's arm beside its apex: one point, 13 deg,
-    # read 0.91 of the amplitude there).
+    # (bends: see the docstring; a 0.45 um hairpin's arm wiggled beside its
+    # apex, one point turning it by 13 deg, and read the other arm at 0.91)
+    # the segments' own angles: shape.tangent_angles drops repeated points,
+    # which would shift its indices against the vertices'
     step = pts[1:] - pts[:-1]
     theta = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))  # of segment i, from point i to i + 1
     sign = np.sign(signed[idx])
