@@ -95,6 +95,22 @@ def _install_sigterm() -> None:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_terminated)
         signal.signal(signal.SIGINT, _raise_interrupt)
+        sys.unraisablehook = _QuietStops(sys.unraisablehook)
+
+
+class _QuietStops:
+    """``sys.unraisablehook`` while a subcommand runs: a stop raised where Python cannot pass it on
+    (numba's cache callback, through ctypes, when SIGTERM arrives during a compile) is not printed
+    as a traceback; the handler recorded it, and the run still ends with the one-line error. Any
+    other unraisable exception goes to the hook found before."""
+
+    def __init__(self, previous):
+        self.previous = previous
+
+    def __call__(self, unraisable) -> None:
+        if isinstance(unraisable.exc_value, (Terminated, KeyboardInterrupt)):
+            return
+        self.previous(unraisable)
 
 
 def _restore_signals(previous: dict) -> None:
@@ -104,6 +120,8 @@ def _restore_signals(previous: dict) -> None:
         for signum, handler in previous.items():
             if handler is not None:
                 signal.signal(signum, handler)
+        if isinstance(sys.unraisablehook, _QuietStops):
+            sys.unraisablehook = sys.unraisablehook.previous
 
 
 

@@ -461,6 +461,31 @@ def _earlier_outputs(command: str, out: Path, tmp_path: Path) -> None:
     (out / "my_notes.txt").write_text("the user's own file\n")
 
 
+_UNRAISABLE = """
+import ctypes, sys
+from actintrack import cli
+from actintrack.errors import Terminated
+cli._install_sigterm()
+for exc in (Terminated(15), KeyboardInterrupt(), ValueError("a real fault")):
+    def callback(exc=exc):
+        raise exc
+    ctypes.CFUNCTYPE(None)(callback)()
+"""
+
+
+def test_a_stop_raised_inside_a_ctypes_callback_prints_no_traceback(tmp_path):
+    # SIGTERM during a numba compile arrives in llvmlite's object-cache
+    # callback (ctypes), where Python cannot raise it and prints "Exception
+    # ignored ... Traceback" (test_signal_midway_leaves_the_earlier_outputs
+    # [simulate-SIGTERM] on a cold numba cache); the handler has recorded
+    # the stop, so it is not printed. Other exceptions there still are.
+    proc = subprocess.run([sys.executable, "-c", _UNRAISABLE], capture_output=True, text=True, cwd=tmp_path,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "Terminated" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr, proc.stderr
+    assert "ValueError: a real fault" in proc.stderr, proc.stderr
+
+
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
                          ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("command", LONG_PARAMS)

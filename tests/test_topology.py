@@ -42,9 +42,11 @@ NOT_YET = ["hairpin 0.45um", "hairpin 0.6um", "J hook", "end curl"]
 TWO_FILAMENTS = ["X 30deg", "X 60deg", "X 90deg", "T contact", "< contact"]
 
 
-def _run(n_frames: int, workdir: Path, names=None, seed: int = 0, **overrides) -> dict:
-    """Rows of the benchmark's classes (``seed`` as its ``--seed``; overrides go to process_movie)."""
-    params = bench_topology.render_params(seed=11 + seed)
+def _run(n_frames: int, workdir: Path, names=None, seed: int = 0, snr: float = bench_topology.SNR,
+         **overrides) -> dict:
+    """Rows of the benchmark's classes (``seed`` and ``snr`` as its ``--seed`` and ``--snr``;
+    overrides go to process_movie)."""
+    params = bench_topology.render_params(seed=11 + seed, snr=snr)
     rng = np.random.default_rng(20240613 + seed)
     rows = {}
     for name, frames_um in bench_topology.classes(n_frames, image_center_um(params), rng).items():
@@ -366,3 +368,14 @@ def test_a_wiggle_on_an_arm_is_no_bend_to_read_light_beyond(tmp_path):
     # E comes out high, is another matter).
     r = _run(16, tmp_path, names=["hairpin 0.45um"], seed=3)["hairpin 0.45um"]
     assert r["right"] >= 15 / 16 - 1e-9, r
+
+
+def test_a_bright_fold_s_model_mismatch_is_not_a_missed_strand(tmp_path):
+    # Hairpin 0.6 um at peak SNR 20, 16 frames, seed 0: the light model's
+    # right fits of 3 frames left local residuals of 2.55-2.78 pixel
+    # variances (the limit is 2.5): the Gaussian line's own mismatch, which
+    # grows with the light while the noise grows with its square root, not
+    # a missed strand (13 of 16 ok and right without fold_model_error,
+    # 15 of 16 with it, no silent error either way).
+    r = _run(16, tmp_path, names=["hairpin 0.6um"], snr=20.0)["hairpin 0.6um"]
+    assert r["right"] >= 15 / 16 - 1e-9 and r["n_silent"] == 0, r

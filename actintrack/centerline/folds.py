@@ -271,7 +271,7 @@ def _catmull_rom_matrix(k: int, sub: int) -> np.ndarray:
 
 def fit_line_model(signal: np.ndarray, path: np.ndarray, noise_sigma: float, allowed: np.ndarray,
                    offset_rc, sigma0: float = 1.5, spacing_px: float = _SPACING, sub: int = 4,
-                   reg: float = 0.05) -> dict | None:
+                   reg: float = 0.05, model_error: float = 0.0) -> dict | None:
     """Least-squares fit of a blurred line along a starting curve to the light around it.
 
     Parameters
@@ -295,6 +295,10 @@ def fit_line_model(signal: np.ndarray, path: np.ndarray, noise_sigma: float, all
         Weight of the control points' squared second differences (px^2)
         against the residuals in units of the noise variance: weak, to keep
         the fit conditioned, not to shape it (the SURE smoothing does).
+    model_error : float
+        Relative error of the blurred-line model itself (see
+        ``CenterlineParams.fold_model_error``): ``(model_error * model)^2``
+        is added to each pixel's variance in the local residuals.
 
     Returns
     -------
@@ -424,7 +428,8 @@ def fit_line_model(signal: np.ndarray, path: np.ndarray, noise_sigma: float, all
     if bright.sum() > 10:
         var_b = max(float(np.sum((raw[bright] ** 2 - var_a) * line_model[bright]) /
                           np.sum(line_model[bright] ** 2)), 0.0)
-    chi2 = raw**2 / (var_a + var_b * np.clip(line_model, 0.0, None))
+    positive_model = np.clip(line_model, 0.0, None)
+    chi2 = raw**2 / (var_a + var_b * positive_model + (model_error * positive_model) ** 2)
     # per control point: the pixels whose nearest curve sample lies within
     # +-1 control spacing of it and within 1.5 sigma of the line (where a
     # missed, added or misplaced strand leaves its light)
@@ -565,7 +570,8 @@ def trace_fold(signal: np.ndarray, mask_crop: np.ndarray, offset_rc, noise_sigma
         return None, info
     fits = []
     for start in starts:
-        fit = fit_line_model(signal, start, noise_sigma, allowed, (R0, C0), sigma0=psf)
+        fit = fit_line_model(signal, start, noise_sigma, allowed, (R0, C0), sigma0=psf,
+                             model_error=params.fold_model_error)
         if fit is not None:
             fits.append(fit)
     if not fits:

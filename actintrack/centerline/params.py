@@ -206,12 +206,22 @@ class CenterlineParams:
         place is not measured. 1 px is about 1 % of an 8 um filament.
     fold_max_local_chi2 : float
         Largest mean squared residual of the light model, in units of the
-        pixel variance (background plus the line's shot noise, both fitted),
-        over the pixels within 1.5 PSF sigma of the line along any three
+        pixel variance (background plus the line's shot noise, both fitted,
+        plus the model's own error, ``fold_model_error``), over the pixels within 1.5 PSF sigma of the line along any three
         control points (6 px). Some 30-60 pixels each: by noise the largest
         of a few dozen such means stays below about 1.8; a strand missed,
         claimed where there is none or traced zigzagging between two arms
         leaves several times the variance.
+    fold_model_error : float
+        Relative error of the blurred-line model (a fraction of its light):
+        ``(fold_model_error * model)^2`` is added to the pixel variance of
+        ``fold_max_local_chi2``. Where the line is bright (peak SNR 20 and
+        more), the model's own mismatch (a PSF not exactly Gaussian, a bend
+        tighter than the control points follow) outweighs the noise and
+        would read as a missed strand; a strand missed or added leaves the
+        whole line's light, 20 times this. 0.05: on bench_topology's folds
+        at SNR 20-40, the right fits refused for residuals passed at 0.05
+        and 0.08 alike, 0.03 passed fewer; see docs/topology.md.
     fold_min_skeleton_fraction : float
         A fold trace shorter than this fraction of the object's skeleton
         path is refused: merged strands make the skeleton shorter than the
@@ -274,6 +284,7 @@ class CenterlineParams:
     fold_min_margin: float = 25.0
     fold_max_end_sd_px: float = 1.0
     fold_max_local_chi2: float = 2.5
+    fold_model_error: float = 0.05
     fold_min_skeleton_fraction: float = 0.9
 
     def __post_init__(self):
@@ -287,6 +298,8 @@ class CenterlineParams:
             raise ActintrackError(f"psf_sigma_px must be positive or None, got {self.psf_sigma_px}")
         if self.refine_passes < 1:
             raise ActintrackError(f"refine_passes must be >= 1, got {self.refine_passes}")
+        if not (math.isfinite(self.fold_model_error) and 0.0 <= self.fold_model_error < 1.0):
+            raise ActintrackError(f"fold_model_error must be a fraction in [0, 1), got {self.fold_model_error}")
 
     def to_dict(self) -> dict:
         """Plain dictionary for meta.json."""
