@@ -207,8 +207,9 @@ class CenterlineParams:
     fold_max_local_chi2 : float
         Largest mean squared residual of the light model, in units of the
         pixel variance (background plus the line's shot noise, both fitted,
-        plus the model's own error, ``fold_model_error``), over the pixels within 1.5 PSF sigma of the line along any three
-        control points (6 px). Some 30-60 pixels each: by noise the largest
+        plus the model's own error, ``fold_model_error``), over the pixels
+        within 1.5 PSF sigma of the line along any three control points
+        (6 px). Some 30-60 pixels each: by noise the largest
         of a few dozen such means stays below about 1.8; a strand missed,
         claimed where there is none or traced zigzagging between two arms
         leaves several times the variance.
