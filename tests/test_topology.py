@@ -62,7 +62,7 @@ def results(tmp_path_factory):
 
 @pytest.mark.xfail(strict=True, reason="issue 13: the fold tracer's traces of short hooks still come out ok with "
                                        "E 10-12 high (score 1.1-1.8) in about 1 of 100-250 of its ok rows (here 1 "
-                                       "of 99 ok rows, a 0.6 um hairpin; 3 of 1070 over four 16-frame runs, "
+                                       "of 99 ok rows, a 0.6 um hairpin; 3 of 1072 over four 16-frame runs, "
                                        "seeds 0-3)")
 def test_no_silent_errors(results):
     n_ok = sum(r["n_ok_rows"] for r in results.values())
